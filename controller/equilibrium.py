@@ -1,0 +1,134 @@
+"""Quasi-static equilibrium ``g(q) = S τ + Σ J_kᵀ λ_k`` and its linearisation (paper eqs. 1–2, 21).
+
+:class:`EquilibriumModel` evaluates, at a posture ``q`` and stacked contact wrenches ``λ`` (all
+effectors, config order; see ``Robot.wrench_slices``):
+
+- ``residual``  ``F(q, λ) = g(q) − Σ J_kᵀ λ_k`` (nv). Its joint rows are the joint torques that hold the
+  posture; its 6 base rows must vanish in equilibrium.
+- ``d_residual_dq`` ``∂F/∂q`` (nv × nv), analytical (Pinocchio static-torque derivatives), with
+  plane wrenches fixed in their (moving) contact frame and point forces fixed in the world-fixed
+  contact frame.
+- ``d_residual_dlambda`` ``∂F/∂λ = −[J_kᵀ …]`` (nv × m).
+
+Plane wrenches pair with the LOCAL Jacobian of the contact frame; point forces ``C_k f`` (world)
+pair with the linear rows of the LOCAL_WORLD_ALIGNED Jacobian. Pinocchio's tangent space is used
+throughout (base twist in the base frame).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+from controller.robot import Robot
+
+LOCAL = pin.ReferenceFrame.LOCAL
+LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+class EquilibriumModel:
+    """Evaluates the equilibrium residual, its derivatives and the effector kinematics at one posture.
+
+    Call :meth:`update` once per tick; the results are attributes (preallocated arrays, overwritten).
+    """
+
+    def __init__(self, robot: Robot):
+        self.robot = robot
+        self.model = robot.model
+        self.data = robot.model.createData()
+        nv, m = robot.nv, robot.wrench_size
+        self.slices = robot.wrench_slices()
+        self.effectors = list(robot.effectors.values())
+        self.frame_ids = [robot.frame_ids[e.name] for e in self.effectors]
+        self.frames = [self.model.frames[f] for f in self.frame_ids]
+        self.residual = np.zeros(nv)
+        self.d_residual_dq = np.zeros((nv, nv))
+        self.d_residual_dlambda = np.zeros((nv, m))
+        self.gravity = np.zeros(nv)
+        #: per effector: world placement, LWA Jacobian (6×nv, [linear; angular]), LOCAL Jacobian
+        self.placements: dict[str, pin.SE3] = {}
+        self.jacobians_world: dict[str, np.ndarray] = {}
+        self.jacobians_local: dict[str, np.ndarray] = {}
+        self._fext = [pin.Force.Zero() for _ in range(self.model.njoints)]
+
+    def update(self, q: np.ndarray, wrenches: np.ndarray, contact_rotations: dict[str, np.ndarray],
+               active: np.ndarray | None = None, derivatives: bool = True) -> None:
+        """Evaluate everything at ``q`` with stacked wrenches ``wrenches`` (m,).
+
+        ``contact_rotations[name]`` is the world rotation ``C_k`` of a point contact frame.
+        ``active`` (bool per effector) selects the contacts whose wrench enters ``F``; the others
+        are treated as zero. Jacobians are computed for every effector.
+        """
+        model, data = self.model, self.data
+        pin.computeJointJacobians(model, data, q)
+        pin.updateFramePlacements(model, data)
+        fext = self._fext
+        for f in fext:
+            f.setZero()
+        rot_terms = []
+        self.d_residual_dlambda.fill(0.0)
+        for i, (e, fid, frame) in enumerate(zip(self.effectors, self.frame_ids, self.frames)):
+            placement = data.oMf[fid]
+            self.placements[e.name] = placement
+            J_world = pin.getFrameJacobian(model, data, fid, LWA)
+            self.jacobians_world[e.name] = J_world
+            sl = self.slices[e.name]
+            if e.kind == "plane":
+                J_local = pin.getFrameJacobian(model, data, fid, LOCAL)
+                self.jacobians_local[e.name] = J_local
+                self.d_residual_dlambda[:, sl] = -J_local.T
+            else:
+                C = contact_rotations[e.name]
+                self.d_residual_dlambda[:, sl] = -J_world[:3].T @ C
+            if active is not None and not active[i]:
+                continue
+            w = wrenches[sl]
+            if e.kind == "plane":
+                f_local = pin.Force(w[:3], w[3:])
+            else:
+                phi = contact_rotations[e.name] @ w
+                if not np.any(phi):
+                    continue
+                f_local = pin.Force(placement.rotation.T @ phi, np.zeros(3))
+                rot_terms.append((J_world, phi))
+            fext[frame.parentJoint] += frame.placement.act(f_local)
+        self.residual[:] = pin.computeStaticTorque(model, data, q, fext)
+        if derivatives:
+            self.d_residual_dq[:] = pin.computeStaticTorqueDerivatives(model, data, q, fext)
+            # point forces are fixed in the world, not in the moving frame: add ∂(R)/∂q part
+            for J_world, phi in rot_terms:
+                self.d_residual_dq -= J_world[:3].T @ skew(phi) @ J_world[3:]
+
+    def placement(self, name: str) -> pin.SE3:
+        return self.placements[name]
+
+
+def static_residual(robot: Robot, q: np.ndarray, wrenches: np.ndarray,
+                    contact_rotations: dict[str, np.ndarray], active: np.ndarray | None = None) -> np.ndarray:
+    """``g(q) − Σ J_kᵀ λ_k`` computed independently with RNEA at zero velocity and acceleration.
+
+    External forces are passed to RNEA as spatial forces on the parent joints; used to check the
+    retargeting's state against the full nonlinear equilibrium.
+    """
+    model = robot.model
+    data = model.createData()
+    pin.framesForwardKinematics(model, data, q)
+    fext = [pin.Force.Zero() for _ in range(model.njoints)]
+    slices = robot.wrench_slices()
+    for i, e in enumerate(robot.effectors.values()):
+        if active is not None and not active[i]:
+            continue
+        fid = robot.frame_ids[e.name]
+        frame = model.frames[fid]
+        w = wrenches[slices[e.name]]
+        if e.kind == "plane":
+            f_local = pin.Force(w[:3], w[3:])
+        else:
+            f_local = pin.Force(data.oMf[fid].rotation.T @ (contact_rotations[e.name] @ w), np.zeros(3))
+        fext[frame.parentJoint] += frame.placement.act(f_local)
+    zero = np.zeros(model.nv)
+    return pin.rnea(model, data, q, zero, zero, fext)

@@ -1,0 +1,1 @@
+"""Shipped robot config files (TOML)."""

@@ -1,0 +1,1 @@
+"""Browser teleoperation UI (viser); talks to the backend only through the Zenoh bus."""
