@@ -81,6 +81,56 @@ class CommandConfig:
     velocity_timeout: float
 
 
+@dataclass(frozen=True)
+class ContactControlConfig:
+    """Controller parameters of one contact kind (plane or point)."""
+
+    wrench_weight: float
+    pose_weight: tuple[float, float]
+    admittance_deadband: tuple[float, float]
+    admittance_gain: tuple[float, float]
+    admittance_max: tuple[float, float]
+    baseline_gain: tuple[float, float]
+    baseline_spring: float
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """SEIKO Controller parameters (robot-specific tuning)."""
+
+    gain_p: float
+    gain_d: float
+    complementary_cutoff_hz: float
+    derivative_cutoff_hz: float
+    torque_filter_hz: float
+    weight_base: float
+    weight_command_rate: float
+    weight_command_offset: float
+    max_command_offset: float
+    torque_low_margin: float
+    torque_margin: float
+    torque_recovery_rate: float
+    init_iterations: int
+    plane: ContactControlConfig
+    point: ContactControlConfig
+
+    def for_kind(self, kind: str) -> ContactControlConfig:
+        return self.plane if kind == "plane" else self.point
+
+
+def _controller_config(c: dict) -> ControllerConfig:
+    kinds = {}
+    for kind in ("plane", "point"):
+        k = _req(c, kind, "controller")
+        kinds[kind] = ContactControlConfig(**{f: (tuple(v) if isinstance(v, list) else float(v)) for f, v in k.items()})
+    scalars = {f: v for f, v in c.items() if f not in ("plane", "point")}
+    scalars["init_iterations"] = int(scalars.get("init_iterations", 3))
+    try:
+        return ControllerConfig(**scalars, **kinds)
+    except TypeError as err:
+        raise RobotConfigError(f"controller: {err}") from None
+
+
 @dataclass
 class Robot:
     """A robot model ready for SEIKO: Pinocchio model, limits, stiffness and effectors."""
@@ -102,6 +152,7 @@ class Robot:
     effectors: dict[str, EffectorConfig]
     frame_ids: dict[str, int]
     commands: CommandConfig
+    control: ControllerConfig
     posture_weight: float
     posture_velocity_weight: float
     posture_clamp: float
@@ -292,7 +343,7 @@ def robot_from_config(cfg: dict) -> Robot:
         torque_limit=float(lim["torque_ratio"]) * effort, effort_limit=effort,
         controller_torque_ratio=float(lim.get("controller_torque_ratio", 0.75)),
         torque_weight=torque_weight, q_default=q_default, effectors=effectors, frame_ids=frame_ids,
-        commands=commands, posture_weight=float(posture["weight"]),
+        commands=commands, control=_controller_config(_req(cfg, "controller", "")), posture_weight=float(posture["weight"]),
         posture_velocity_weight=float(posture["velocity_weight"]), posture_clamp=float(posture["clamp"]),
         base_weight=float(posture["base_weight"]), dt=float(timing["dt"]),
         startup_ramp=float(timing["startup_ramp"]), raw=cfg,
