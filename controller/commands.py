@@ -68,6 +68,7 @@ class PoseCommandFilter:
         self.lp_p, self.lp_R = self.ref_p.copy(), self.ref_R.copy()
         self.out_p, self.out_R = self.ref_p.copy(), self.ref_R.copy()
         self.out_v, self.out_w = np.zeros(3), np.zeros(3)
+        self.settled = True
         self.goal = None
         self.velocity[:] = 0.0
         self.velocity_expires = -math.inf
@@ -93,6 +94,9 @@ class PoseCommandFilter:
                extra_twist: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Advance one tick around the retargeted pose ``(desired_p, desired_R)``; returns the target."""
         dt, cfg = self.dt, self.cfg
+        idle = self.goal is None and now >= self.velocity_expires and (extra_twist is None or not extra_twist.any())
+        if idle and self.settled and self._within_clamp(desired_p, desired_R):
+            return self.out_p, self.out_R      # nothing to do: the target holds its world pose
         twist = self.velocity.copy() if now < self.velocity_expires else np.zeros(6)
         if extra_twist is not None:
             twist += extra_twist
@@ -117,4 +121,19 @@ class PoseCommandFilter:
         delta, self.out_w = bang_bang_step(np.zeros(3), self.out_w, e, cfg.max_velocity[1],
                                            cfg.max_acceleration[1], dt)
         self.out_R = rotate_world(self.out_R, delta)
+        self.settled = idle and self._at_rest()
+        if self.settled:   # snap the filters onto the reference
+            self.lp_p, self.out_p = self.ref_p.copy(), self.ref_p.copy()
+            self.lp_R, self.out_R = self.ref_R.copy(), self.ref_R.copy()
         return self.out_p, self.out_R
+
+    def _within_clamp(self, desired_p: np.ndarray, desired_R: np.ndarray) -> bool:
+        r_lin, r_ang = self.cfg.clamp_radius
+        return bool(np.linalg.norm(self.ref_p - desired_p) <= r_lin
+                    and np.linalg.norm(rotation_error(self.ref_R, desired_R)) <= r_ang)
+
+    def _at_rest(self, tol: float = 1e-7) -> bool:
+        """Velocities are zero and the filter stages agree with the reference within ``tol``."""
+        return bool(max(np.abs(self.out_v).max(), np.abs(self.out_w).max()) < tol / self.dt
+                    and np.abs(self.out_p - self.ref_p).max() < tol
+                    and np.abs(self.out_R - self.ref_R).max() < tol)

@@ -43,7 +43,7 @@ class RetargetingState:
     velocity: np.ndarray  # (nv,)
     wrench_rates: np.ndarray  # (m,)
 
-    def copy(self) -> "RetargetingState":
+    def copy(self) -> RetargetingState:
         return RetargetingState(self.q.copy(), self.wrenches.copy(), self.torques.copy(),
                                 self.velocity.copy(), self.wrench_rates.copy())
 
@@ -83,6 +83,10 @@ class RetargetingQP:
         self.joint_weight_diag = np.zeros(self.nx)
         self.joint_weight_diag[:6] = robot.base_weight
         self.joint_weight_diag[6:nv] = robot.posture_velocity_weight + robot.posture_weight
+        self.H0 = np.diag(self.joint_weight_diag)
+        self.A_full = np.zeros((nv, self.nx))
+        self.eye = {k: np.eye(k) for k in (3, 6)}
+        self.offsets = {e.name: polytope_offset(self.polytopes[e.name].shape[0], 0.0, 0.0) for e in self.effectors}
         self.qp = proxsuite.proxqp.dense.QP(self.nx, self.n_eq, self.n_in, True)
         self.qp.settings.eps_abs = eps_abs
         self.qp.settings.eps_rel = 0.0
@@ -107,11 +111,13 @@ class RetargetingQP:
         if not kinematics_done:
             eq.update(state.q, state.wrenches, rotations, active)
         F = eq.residual
-        A_full = np.hstack([eq.d_residual_dq, eq.d_residual_dlambda])   # (nv, nx)
+        A_full = self.A_full                                           # (nv, nx)
+        A_full[:, :nv] = eq.d_residual_dq
+        A_full[:, nv:] = eq.d_residual_dlambda
         A_j, F_j = A_full[6:], F[6:]
         H, g = self.H, self.g
         # (9f) step regularisation and (9c) reference posture
-        np.copyto(H, np.diag(self.joint_weight_diag))
+        np.copyto(H, self.H0)
         g.fill(0.0)
         posture_err = np.clip(q_ref[7:] - state.q[7:], -robot.posture_clamp, robot.posture_clamp)
         g[6:nv] = -robot.posture_weight * posture_err / dt
@@ -158,18 +164,18 @@ class RetargetingQP:
                 # (9e) wrench toward its target (regularisation, disabling or pushing)
                 w = s.wrench_weight()
                 lam = state.wrenches[sl]
-                H[col, col] += np.diag(w)
+                H[col, col] += w * self.eye[k]
                 g[col] -= w * (s.wrench_target() - lam) / dt
                 # (9k) polytope at the predicted wrench, (9m) rates
                 P = self.polytopes[e.name]
                 C[rs, col] = P
-                l[rs] = -(P @ lam + polytope_offset(P.shape[0], s.f_min, s.f_max)) / dt
+                c = self.offsets[e.name]
+                c[0], c[1] = -s.f_min, s.f_max
+                l[rs] = -(P @ lam + c) / dt
                 u[rs] = np.inf
-                self.l_box[col] = -e.rate_limits
-                self.u_box[col] = e.rate_limits
             else:
                 # free effector: wrench rate pinned to zero, pose toward the processed target (9b)
-                A[row:row + k, col] = np.eye(k)
+                A[row:row + k, col] = self.eye[k]
                 b[row:row + k] = 0.0
                 l[rs], u[rs] = -1.0, 1.0
                 self.l_box[col] = -e.rate_limits
@@ -184,9 +190,10 @@ class RetargetingQP:
                 H[:nv, :nv] += J.T @ WJ
                 g[:nv] -= WJ.T @ err
             row += k
-        # (9i, 9l) joint positions and velocities as box bounds on v
+        # (9m) wrench rates, (9i, 9l) joint positions and velocities as box bounds on v
         qj = state.q[7:]
         self.l_box[:6], self.u_box[:6] = -np.inf, np.inf
+        self.l_box[nv:], self.u_box[nv:] = -self.rate_limits, self.rate_limits
         self.l_box[6:nv] = np.minimum(np.maximum(-robot.velocity_limit, (robot.position_lower - qj) / dt), 0.0)
         self.u_box[6:nv] = np.maximum(np.minimum(robot.velocity_limit, (robot.position_upper - qj) / dt), 0.0)
         self._A_j, self._F_j = A_j, F_j
