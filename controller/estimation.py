@@ -1,0 +1,167 @@
+"""Measured-signal processing for the controller (paper §IV-F, eqs. 12–14).
+
+Only what a real robot measures enters here: joint positions and torques, contact force/torque
+sensors and the IMU. Nothing reads the simulator's ground truth.
+
+- :class:`Measurements`: one tick of sensor readings, in the project convention.
+- :class:`LowPass`: first-order exponential low-pass.
+- :class:`WrenchEstimator`: per contact, the measured wrench in the contact frame, its filtered
+  rate ``λ̇_read`` (finite difference + low-pass) and the complementary filter (13)
+  ``λ̃ ← α (λ̃ + Δλ_flex) + (1 − α) λ_read``.
+- :class:`TorqueLimitAdaptation`: eq. (12), the adapted torque bound with hysteresis.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import pinocchio as pin
+
+from controller.robot import Robot
+
+
+@dataclass
+class Measurements:
+    """One tick of sensor readings (docs/conventions.md).
+
+    ``wrenches[name]``: plane effectors ``[fx fy fz τx τy τz]`` in the sole frame; point effectors
+    ``[fx fy fz]`` in the hand contact frame. All are applied by the environment on the robot.
+    """
+
+    time: float                       # s
+    joint_positions: np.ndarray       # (n,) rad
+    joint_torques: np.ndarray         # (n,) N·m
+    wrenches: dict[str, np.ndarray]
+    imu_quaternion: np.ndarray        # (4,) xyzw, base orientation in the world
+    imu_angular_velocity: np.ndarray = field(default_factory=lambda: np.zeros(3))  # rad/s, base frame
+
+
+def lowpass_alpha(cutoff_hz: float, dt: float) -> float:
+    """Weight of the previous value in a first-order low-pass at ``cutoff_hz`` sampled every ``dt``."""
+    return math.exp(-2.0 * math.pi * cutoff_hz * dt)
+
+
+class LowPass:
+    """``y ← α y + (1 − α) x``, initialised on the first sample."""
+
+    def __init__(self, cutoff_hz: float, dt: float):
+        self.alpha = lowpass_alpha(cutoff_hz, dt)
+        self.value: np.ndarray | None = None
+
+    def reset(self, value: np.ndarray | None = None) -> None:
+        self.value = None if value is None else np.array(value, float)
+
+    def update(self, x: np.ndarray) -> np.ndarray:
+        if self.value is None:
+            self.value = np.array(x, float)
+        else:
+            self.value *= self.alpha
+            self.value += (1.0 - self.alpha) * x
+        return self.value
+
+
+class MeasuredKinematics:
+    """The robot's kinematics from measured joint positions and the IMU orientation.
+
+    Used to express a hand sensor's force in the world-fixed contact frame. The base position is
+    irrelevant for orientations and is left at the origin.
+    """
+
+    def __init__(self, robot: Robot):
+        self.robot = robot
+        self.data = robot.model.createData()
+        self.q = robot.q_default.copy()
+
+    def update(self, m: Measurements) -> None:
+        self.q[3:7] = m.imu_quaternion
+        self.q[7:] = m.joint_positions
+        pin.framesForwardKinematics(self.robot.model, self.data, self.q)
+
+    def rotation(self, name: str) -> np.ndarray:
+        """World rotation of an effector frame (measured)."""
+        return self.data.oMf[self.robot.frame_ids[name]].rotation
+
+
+class WrenchEstimator:
+    """Measured contact wrenches in the controller's frames, their rate, and the filter (13)."""
+
+    def __init__(self, robot: Robot):
+        self.robot = robot
+        dt, c = robot.dt, robot.control
+        self.dt = dt
+        self.alpha = lowpass_alpha(c.complementary_cutoff_hz, dt)
+        self.slices = robot.wrench_slices()
+        m = robot.wrench_size
+        self.read = np.zeros(m)       # λ_read, contact frames
+        self.rate = np.zeros(m)       # λ̇_read, filtered (N/s)
+        self.filtered = np.zeros(m)   # λ̃_read, complementary filter
+        self._rate_lp = LowPass(c.derivative_cutoff_hz, dt)
+        self._previous: np.ndarray | None = None
+        self._filter_ready = np.zeros(len(robot.effectors), bool)
+        self.kinematics = MeasuredKinematics(robot)
+
+    def reset(self) -> None:
+        self._previous = None
+        self._rate_lp.reset()
+        self.rate[:] = 0.0
+        self._filter_ready[:] = False
+
+    def update(self, m: Measurements, rotations: dict[str, np.ndarray], predicted_change: np.ndarray,
+               in_contact: np.ndarray, blend: bool) -> None:
+        """Read the sensors, differentiate, and run the complementary filter.
+
+        ``rotations[name]``: world rotation of each point contact frame. ``predicted_change`` is the
+        controller's ``Δλ_flex = dt·λ̇_flex`` of the previous tick (m,). ``blend=False`` (no
+        integrating controller) makes the filter pass the measurement through.
+        """
+        self.kinematics.update(m)
+        for name, e in self.robot.effectors.items():
+            w = np.asarray(m.wrenches[name], float)
+            sl = self.slices[name]
+            if e.kind == "point":   # hand frame → world → contact frame
+                w = rotations[name].T @ (self.kinematics.rotation(name) @ w)
+            self.read[sl] = w
+        if self._previous is None:
+            self._previous = self.read.copy()
+        self.rate[:] = self._rate_lp.update((self.read - self._previous) / self.dt)
+        self._previous[:] = self.read
+        a = self.alpha
+        for i, (name, sl) in enumerate(self.slices.items()):
+            if blend and in_contact[i] and self._filter_ready[i]:
+                self.filtered[sl] = a * (self.filtered[sl] + predicted_change[sl]) + (1.0 - a) * self.read[sl]
+            else:
+                self.filtered[sl] = self.read[sl]
+                self._filter_ready[i] = bool(in_contact[i])
+
+
+class TorqueLimitAdaptation:
+    """Eq. (12): per joint, an adapted torque bound ``τ̃max`` for the controller QP.
+
+    ``τmax`` is the absolute bound (N·m). When the measured torque exceeds it, the bound is clamped
+    to the predicted flexible torque plus ``margin`` (so ``τ_flex`` cannot creep further); once the
+    measurement is below ``τmax − low_margin`` the bound relaxes by ``recovery_rate·dt`` per tick,
+    never above ``τmax``.
+    """
+
+    def __init__(self, tau_max: np.ndarray, margin: float, low_margin: np.ndarray, recovery_rate: float,
+                 dt: float):
+        self.tau_max = np.array(tau_max, float)
+        self.margin = margin
+        self.low_margin = np.broadcast_to(np.asarray(low_margin, float), self.tau_max.shape).copy()
+        self.step = recovery_rate * dt
+        self.limit = self.tau_max.copy()
+
+    def reset(self) -> None:
+        self.limit[:] = self.tau_max
+
+    def update(self, tau_read: np.ndarray, tau_flex: np.ndarray) -> np.ndarray:
+        """Advance one tick with measured ``tau_read`` and predicted ``tau_flex`` (N·m); returns τ̃max."""
+        read, flex = np.abs(tau_read), np.abs(tau_flex)
+        over = (read > self.tau_max) & (self.limit > flex + self.margin)
+        relax = ~over & (read < self.tau_max - self.low_margin) & (self.limit < self.tau_max)
+        self.limit = np.where(over, flex + self.margin, self.limit)
+        self.limit = np.where(relax, self.limit + self.step, self.limit)
+        np.minimum(self.limit, self.tau_max, out=self.limit)
+        return self.limit

@@ -1,0 +1,153 @@
+"""One control tick, the same for the lockstep runner and the live service (paper Fig. 2).
+
+sensors → estimation → (free-effector admittance) → retargeting → controller → joint commands
+
+Modes: ``kinematic`` (no robot: the retargeted posture is the output), ``open_loop`` (retargeted
+joint positions straight to the servos), ``admittance`` (the effector-admittance baseline) and
+``seiko`` (SEIKO Controller). A controller solver failure holds the last safe command and is
+reported; the retargeting has its own defined failure behaviour (:class:`Retargeter`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from controller.admittance import EffectorAdmittance, free_effector_twist
+from controller.errors import CommandError, SolverError
+from controller.estimation import LowPass, Measurements, TorqueLimitAdaptation, WrenchEstimator
+from controller.robot import Robot
+from controller.seiko_controller import SeikoController
+from controller.teleop import Retargeter, StepReport
+
+MODES = ("kinematic", "open_loop", "admittance", "seiko")
+
+
+@dataclass
+class TickReport:
+    """What one control tick did."""
+
+    retargeting: StepReport
+    controller_ok: bool
+    controller_status: str
+    controller_error: str | None = None
+
+
+class ControlPipeline:
+    """Estimation, retargeting and the selected controller; ``tick(measurements) → θcmd``."""
+
+    def __init__(self, robot: Robot, mode: str = "seiko"):
+        self.robot = robot
+        self.retargeter = Retargeter(robot)
+        self.estimator = WrenchEstimator(robot)
+        self.controller = SeikoController(robot)
+        self.baseline = EffectorAdmittance(robot)
+        c = robot.control
+        tau_max = robot.controller_torque_ratio * robot.effort_limit
+        self.torque_limits = TorqueLimitAdaptation(tau_max, c.torque_margin, c.torque_low_margin * robot.effort_limit,
+                                                   c.torque_recovery_rate, robot.dt)
+        self.torque_filter = LowPass(c.torque_filter_hz, robot.dt)
+        self.slices = robot.wrench_slices()
+        self.command = robot.q_default[7:].copy()
+        self.controller_faults = 0
+        self.torque_limits_enabled = True
+        self.mode = "kinematic"
+        self.set_mode(mode)
+
+    # --- mode and reset ---------------------------------------------------------------------
+    def reset(self, q: np.ndarray, contacts: list[str], normals: dict | None = None) -> None:
+        self.retargeter.reset(q, contacts, normals)
+        self.estimator.reset()
+        self.torque_limits.reset()
+        self.torque_filter.reset()
+        self.command = self.retargeter.state.q[7:].copy()
+        self._start_mode()
+
+    def set_mode(self, mode: str) -> None:
+        """Switch controller mode; the new one starts from the current retargeted state."""
+        if mode not in MODES:
+            raise CommandError("controller.mode", f"unknown mode {mode!r}; one of {', '.join(MODES)}")
+        self.mode = mode
+        self._start_mode()
+
+    def _start_mode(self) -> None:
+        rt = self.retargeter
+        if self.mode == "seiko":
+            self.controller.reset(rt.state.q, self._desired_wrenches(), rt.switcher.active_mask(),
+                                  self._rotations())
+            self.controller.offset[:] = self.command - rt.state.q[7:]
+            np.clip(self.controller.offset, -self.robot.control.max_command_offset,
+                    self.robot.control.max_command_offset, out=self.controller.offset)
+        elif self.mode == "admittance":
+            self.baseline.reset(rt.state.q)
+
+    def _rotations(self) -> dict[str, np.ndarray]:
+        return {n: s.rotation for n, s in self.retargeter.contacts.items()}
+
+    def _desired_wrenches(self) -> np.ndarray:
+        rt = self.retargeter
+        return np.concatenate([rt.desired_wrench(n) for n in self.robot.effectors])
+
+    # --- one tick ---------------------------------------------------------------------------
+    def tick(self, measurements: Measurements | None) -> tuple[np.ndarray, TickReport]:
+        """One control period. ``measurements`` may be None in kinematic mode. Returns θcmd (n,)."""
+        robot, rt = self.robot, self.retargeter
+        admittance = None
+        closed = self.mode in ("seiko", "admittance") and measurements is not None
+        if closed:
+            predicted = robot.dt * self.controller.wrench_rates if self.mode == "seiko" else np.zeros(robot.wrench_size)
+            self.estimator.update(measurements, self._rotations(), predicted, rt.switcher.active_mask(),
+                                  blend=self.mode == "seiko")
+            self.torque_filter.update(measurements.joint_torques)
+            if self.mode == "seiko":
+                admittance = self._free_effector_admittance()
+        report = rt.step(admittance)
+        ok, status, error = True, self.mode, None
+        q_d = rt.state.q
+        if self.mode in ("kinematic", "open_loop") or not closed:
+            self.command = q_d[7:].copy()
+        elif self.mode == "seiko":
+            try:
+                self.command = self._seiko_step(q_d)
+                status = "solved"
+            except SolverError as err:
+                self.controller_faults += 1
+                ok, status, error = False, "solver_failure", str(err)   # hold self.command
+        else:
+            poses = {n: rt.effector_pose(n) for n in robot.effectors}
+            in_contact = {n: s.in_contact for n, s in rt.contacts.items()}
+            self.command = self.baseline.step(q_d, poses, self._desired_wrenches(), self.estimator.filtered,
+                                              in_contact, self._rotations())
+        return self.command, TickReport(report, ok, status, error)
+
+    def _seiko_step(self, q_d: np.ndarray) -> np.ndarray:
+        robot, rt, c = self.robot, self.retargeter, self.robot.control
+        ctrl = self.controller
+        ctrl.set_contacts(rt.switcher.active_mask(), self._rotations(), q_d)
+        lam_d = self._desired_wrenches()
+        target = rt.state.wrench_rates + c.gain_p * (lam_d - self.estimator.filtered) - c.gain_d * self.estimator.rate
+        if self.torque_limits_enabled:
+            bound = self.torque_limits.update(self.torque_filter.value, ctrl.torques)
+        else:
+            bound = np.full(robot.n, 1e6)
+        free = {n: rt.effector_pose(n) for n, s in rt.contacts.items() if not s.in_contact}
+        return ctrl.step(q_d, target, free, bound)
+
+    def _free_effector_admittance(self) -> dict[str, np.ndarray]:
+        """Eq. (14) twists for free effectors from their measured wrenches (world frame)."""
+        out = {}
+        kin = self.estimator.kinematics
+        m = self.estimator
+        for name, s in self.retargeter.contacts.items():
+            if s.in_contact:
+                continue
+            e = self.robot.effectors[name]
+            kc = self.robot.control.for_kind(e.kind)
+            R = kin.rotation(name)
+            w = m.read[self.slices[name]]
+            if e.kind == "plane":
+                out[name] = free_effector_twist(kc, R @ w[:3], R @ w[3:])
+            else:   # point wrenches are stored in the contact frame: back to world
+                out[name] = free_effector_twist(kc, s.rotation @ w)
+        return out
