@@ -62,8 +62,6 @@ class SeikoController:
         self.qp.settings.max_iter = 1000
         self.qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
         self.initialised = False
-        self.init_qp = proxsuite.proxqp.dense.QP(self.nx, nv + m, 0, False)
-        self.init_qp.settings.eps_abs = 1e-9
         # state
         self.q = robot.q_default.copy()
         self.wrenches = np.zeros(m)
@@ -124,8 +122,9 @@ class SeikoController:
     def init(self, q_desired: np.ndarray) -> None:
         """One Newton step on the flexible equilibrium with the command ``θ = q^d_j + δ`` fixed.
 
-        Minimises the elastic energy and the contact wrenches subject to all nv equilibrium rows and
-        the enabled contacts staying put. Updates ``q̃``, ``λ̃`` and ``τ``.
+        All nv equilibrium rows plus one row per wrench component (enabled contacts stay put, free
+        ones keep a zero wrench) make a square system in ``[Δq̃, Δλ̃]``: the joint springs alone fix
+        the wrench distribution of the closed chain, so no cost is needed. Updates ``q̃``, ``λ̃``, ``τ``.
         """
         robot, nv, m = self.robot, self.nv, self.m
         theta = q_desired[7:] + self.offset
@@ -137,24 +136,17 @@ class SeikoController:
         A_full[:, :nv] = eq.d_residual_dq
         A_full[6:, 6:nv] += np.diag(self.K)
         A_full[:, nv:] = eq.d_residual_dlambda
-        H = np.zeros((self.nx, self.nx))
-        g = np.zeros(self.nx)
-        H[:6, :6] = robot.control.weight_base * np.eye(6)
-        H[6:nv, 6:nv] = np.diag(self.K)
-        g[6:nv] = -self.K * (theta - self.q[7:])
-        W = self.wrench_weight
-        H[nv:, nv:] = np.diag(W)
-        g[nv:] = W * self.wrenches
         A = np.zeros((nv + m, self.nx))
         b = np.zeros(nv + m)
         A[:nv] = A_full
         b[:nv] = -G
         self._contact_rows(A[nv:], b[nv:], dt=1.0)
-        self.init_qp.init(H, g, A, b, None, None, None)
-        self.init_qp.solve()
-        if self.init_qp.results.info.status != SOLVED:
-            raise SolverError(f"controller init: {self.init_qp.results.info.status.name}")
-        x = self.init_qp.results.x
+        try:
+            x = np.linalg.solve(A, b)
+        except np.linalg.LinAlgError:
+            raise SolverError("controller init: the flexible equilibrium is singular (no support?)") from None
+        if not np.all(np.isfinite(x)):
+            raise SolverError("controller init: non-finite step")
         self.q = pin.integrate(robot.model, self.q, x[:nv])
         self.wrenches += x[nv:]
         self.torques = self.K * (theta - self.q[7:])
