@@ -126,21 +126,9 @@ class SeikoController:
         ones keep a zero wrench) make a square system in ``[Δq̃, Δλ̃]``: the joint springs alone fix
         the wrench distribution of the closed chain, so no cost is needed. Updates ``q̃``, ``λ̃``, ``τ``.
         """
-        robot, nv, m = self.robot, self.nv, self.m
+        robot, nv = self.robot, self.nv
         theta = q_desired[7:] + self.offset
-        eq = self.eq
-        eq.update(self.q, self.wrenches, self.rotations, self.active)
-        G = eq.residual.copy()
-        G[6:] -= self.K * (theta - self.q[7:])
-        A_full = self.A_full
-        A_full[:, :nv] = eq.d_residual_dq
-        A_full[6:, 6:nv] += np.diag(self.K)
-        A_full[:, nv:] = eq.d_residual_dlambda
-        A = np.zeros((nv + m, self.nx))
-        b = np.zeros(nv + m)
-        A[:nv] = A_full
-        b[:nv] = -G
-        self._contact_rows(A[nv:], b[nv:], dt=1.0)
+        A, b = self._flexible_system(theta)
         try:
             x = np.linalg.solve(A, b)
         except np.linalg.LinAlgError:
@@ -151,6 +139,30 @@ class SeikoController:
         self.wrenches += x[nv:]
         self.torques = self.K * (theta - self.q[7:])
         self.command = theta
+
+    def _flexible_system(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The square Newton system ``A [Δq̃; Δλ̃] = b`` of the flexible equilibrium at command θ."""
+        nv, m = self.nv, self.m
+        eq = self.eq
+        eq.update(self.q, self.wrenches, self.rotations, self.active)
+        G = eq.residual.copy()
+        G[6:] -= self.K * (theta - self.q[7:])
+        A = np.zeros((nv + m, self.nx))
+        b = np.zeros(nv + m)
+        A[:nv, :nv] = eq.d_residual_dq
+        A[6:nv, 6:nv] += np.diag(self.K)
+        A[:nv, nv:] = eq.d_residual_dlambda
+        b[:nv] = -G
+        self._contact_rows(A[nv:], b[nv:], dt=1.0)
+        return A, b
+
+    def predict_wrench_change(self, delta_theta: np.ndarray) -> np.ndarray:
+        """Δλ̃ (m,) the flexibility model predicts for a small command change Δθ (n,) at the current
+        flexible state, contacts held fixed: ``A [Δq; Δλ] = [S K Δθ; 0]`` (paper eq. 5)."""
+        A, _ = self._flexible_system(self.command)
+        rhs = np.zeros(self.nv + self.m)
+        rhs[6:self.nv] = self.K * delta_theta
+        return np.linalg.solve(A, rhs)[self.nv:]
 
     def _contact_rows(self, A: np.ndarray, b: np.ndarray, dt: float) -> None:
         """Rows keeping enabled contacts at their frozen pose; free contacts' wrench change = 0."""
