@@ -1,1 +1,17 @@
-"""The MuJoCo world: Talos built from the controller's robot description, sensors, environments."""
+"""The MuJoCo world: Talos built from the controller's robot description, sensors, environments.
+
+Public API: :class:`Simulation` (commands in, sensor readings out), :func:`build_model` (the MjSpec /
+MjModel for inspection), the scenario input types of :mod:`sim.spec`, and the output dataclasses.
+"""
+
+from sim.model import EffectorInfo, SimModel, build_model
+from sim.options import SimOptions
+from sim.sensors import GroundTruth, SensorReadings
+from sim.simulation import Simulation
+from sim.spec import Box, Disturbance, ModelError, Payload, Wall, WorldObject
+from sim.world import parse_world
+
+__all__ = [
+    "Box", "Disturbance", "EffectorInfo", "GroundTruth", "ModelError", "Payload", "SensorReadings",
+    "SimModel", "SimOptions", "Simulation", "Wall", "WorldObject", "build_model", "parse_world",
+]

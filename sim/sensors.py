@@ -1,0 +1,113 @@
+"""Sensor readings in the controller's convention (docs/conventions.md), converted once, here.
+
+MuJoCo's force/torque sensors report ``cfrc_int`` of the site's body: the wrench its **parent
+applies on it** (so on the whole subtree below it), expressed in the site frame, torque about the
+site. In statics that is minus (environment wrench + weight of the subtree). The project wants the
+wrench applied *by the environment on the robot* as an F/T sensor sees it, so:
+
+- feet (``plane``): ``w_site = −[force; torque]`` of the sensor site at the ankle F/T frame
+  (``ft_sensor_frame``), then moved to the sole frame: ``f = R f_s``, ``τ = R τ_s + p × R f_s`` with
+  ``(R, p)`` the site's placement in the sole frame. It misses the weight of the links below the
+  sensor (the foot), like a real ankle sensor (≈ 15.7 N per foot on Talos).
+- hands (``point``): ``f = −force`` of the site on the massless contact body centred on the hand
+  contact frame, in that frame: exactly the contact force on the hand sphere (the gripper's own
+  weight and a payload, which hang on the wrist link, are not seen).
+- IMU: ``framequat`` of the base site ``[w x y z]`` → ``[x y z w]``; ``gyro`` in the base frame.
+
+Every reading comes from the same MuJoCo forward pass: the state at the start of the last physics
+step (``SensorReadings.time``), one physics step before :attr:`Simulation.time`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from sim.model import SimModel
+
+
+def wxyz_to_xyzw(q: np.ndarray) -> np.ndarray:
+    return np.array([q[1], q[2], q[3], q[0]])
+
+
+def xyzw_to_wxyz(q: np.ndarray) -> np.ndarray:
+    return np.array([q[3], q[0], q[1], q[2]])
+
+
+@dataclass
+class SensorReadings:
+    """What the robot's own sensors give, in the project's conventions (SI units)."""
+
+    time: float                           # s, when the state was sampled
+    joint_positions: np.ndarray           # (n,) rad, Pinocchio joint order
+    joint_velocities: np.ndarray          # (n,) rad/s
+    joint_torques: np.ndarray             # (n,) N·m, actuator torque along the joint axis
+    wrenches: dict[str, np.ndarray]       # effector -> (6,) [fx fy fz τx τy τz] sole frame | (3,) hand frame
+    imu_quaternion: np.ndarray            # (4,) base orientation, xyzw
+    imu_angular_velocity: np.ndarray      # (3,) rad/s, in the base frame
+
+    def stacked_wrenches(self, order: list[str]) -> np.ndarray:
+        """The wrenches stacked in ``order`` (use the robot's effector order)."""
+        return np.concatenate([self.wrenches[name] for name in order])
+
+
+@dataclass
+class GroundTruth:
+    """The true state, for logging and fall detection only (the controller never reads it)."""
+
+    time: float                           # s
+    base_position: np.ndarray             # (3,) m, world
+    base_quaternion: np.ndarray           # (4,) xyzw
+    com: np.ndarray                       # (3,) m, whole-robot centre of mass (payload included)
+    fell: bool
+    fall_time: float | None               # s
+    fall_reason: str | None
+    min_base_height: float                # m, lowest base height since reset
+
+
+class SensorReader:
+    """Reads :class:`SensorReadings` out of ``MjData`` with precomputed addresses."""
+
+    def __init__(self, sm: SimModel):
+        self.sm = sm
+        n = len(sm.joint_names)
+        self._pos = np.array([sm.sensor_slice(f"jointpos_{j}").start for j in sm.joint_names])
+        self._vel = np.array([sm.sensor_slice(f"jointvel_{j}").start for j in sm.joint_names])
+        assert len(self._pos) == n
+        self._quat = sm.sensor_slice("imu_quat")
+        self._gyro = sm.sensor_slice("imu_gyro")
+        self._eff = []
+        for name, info in sm.effectors.items():
+            fs = sm.sensor_slice(f"{name}_force")
+            ts = sm.sensor_slice(f"{name}_torque") if info.kind == "plane" else None
+            X = info.frame_from_site
+            self._eff.append((name, info.kind, fs, ts, X.rotation.copy(), X.translation.copy()))
+
+    def wrench(self, sensordata: np.ndarray, name: str) -> np.ndarray:
+        for e in self._eff:
+            if e[0] == name:
+                return self._convert(sensordata, *e[1:])
+        raise KeyError(name)
+
+    @staticmethod
+    def _convert(sd, kind, fs, ts, R, p) -> np.ndarray:
+        f_site = -sd[fs]                  # parent-on-child -> environment-on-robot
+        if kind != "plane":
+            return f_site.copy()
+        tau_site = -sd[ts]
+        f = R @ f_site
+        return np.concatenate([f, R @ tau_site + np.cross(p, f)])
+
+    def read(self, d: mujoco.MjData, time: float) -> SensorReadings:
+        sd = d.sensordata
+        return SensorReadings(
+            time=time,
+            joint_positions=sd[self._pos].copy(),
+            joint_velocities=sd[self._vel].copy(),
+            joint_torques=d.actuator_force[self.sm.actuator_ids].copy(),
+            wrenches={e[0]: self._convert(sd, *e[1:]) for e in self._eff},
+            imu_quaternion=wxyz_to_xyzw(sd[self._quat]),
+            imu_angular_velocity=sd[self._gyro].copy(),
+        )
