@@ -275,6 +275,7 @@ def build_model(robot, world: Iterable = (), model_error: ModelError | None = No
 
     spec = mujoco.MjSpec.from_string(kinematic_urdf_text(robot.urdf_path))
     spec.compiler.inertiafromgeom = mujoco.mjtInertiaFromGeom.mjINERTIAFROMGEOM_FALSE
+    spec.compiler.discardvisual = False       # the geometry is ours (the URDF text had none)
     spec.modelname = robot.name
     o = spec.option
     o.timestep = opts.timestep

@@ -124,8 +124,11 @@ class Simulation:
         """MuJoCo body id and link-origin offset of a link name or alias; ValueError if unknown."""
         links = self.sim_model.links
         if name not in links:
-            some = ", ".join(sorted(self.options.body_aliases) + sorted(links)[:8])
-            raise ValueError(f"disturbance body {name!r} is not a robot link; valid names include: {some}, …")
+            m = self.model
+            bodies = [m.body(i).name for i in range(1, min(m.nbody, 9))]
+            some = ", ".join(list(self.options.body_aliases) + bodies)
+            raise ValueError(f"disturbance body {name!r} is not a robot link; valid names include: {some}, "
+                             f"… (any of the {len(links)} URDF links or aliases)")
         return links[name]
 
     def apply_disturbance(self, d: Disturbance | dict) -> None:
