@@ -49,11 +49,22 @@ class EquilibriumModel:
         self.d_residual_dq = np.zeros((nv, nv))
         self.d_residual_dlambda = np.zeros((nv, m))
         self.gravity = np.zeros(nv)
-        #: per effector: world placement, LWA Jacobian (6×nv, [linear; angular]), LOCAL Jacobian
-        self.placements: dict[str, pin.SE3] = {}
+        #: per effector: world placement, LWA Jacobian (6×nv, [linear; angular]), LOCAL Jacobian.
+        #: The placements are references into ``data`` (overwritten by each update; copy to keep one).
+        self.placements: dict[str, pin.SE3] = {e.name: self.data.oMf[f] for e, f in zip(self.effectors, self.frame_ids)}
         self.jacobians_world: dict[str, np.ndarray] = {}
         self.jacobians_local: dict[str, np.ndarray] = {}
-        self._fext = [pin.Force.Zero() for _ in range(self.model.njoints)]
+        # External forces on the joints (parent-joint frames), passed to Pinocchio as one persistent
+        # StdVec_Force (a Python list is converted on every call). Only the effectors' parent joints
+        # are ever non-zero; ``_joint_force[j]`` is a writable view ``[f; τ]`` of entry j.
+        self._fext = pin.StdVec_Force()
+        for _ in range(self.model.njoints):
+            self._fext.append(pin.Force.Zero())
+        self._parents = [frame.parentJoint for frame in self.frames]
+        self._joint_force = {j: self._fext[j].vector for j in set(self._parents)}
+        #: dual action matrices ``jXf*`` (6×6): a frame wrench ``[f; τ]`` → the same wrench at the parent joint
+        self._to_parent = [frame.placement.toDualActionMatrix() for frame in self.frames]
+        self._rot_term = np.zeros((nv, nv))
 
     def update(self, q: np.ndarray, wrenches: np.ndarray, contact_rotations: dict[str, np.ndarray],
                active: np.ndarray | None = None, derivatives: bool = True) -> None:
@@ -66,42 +77,45 @@ class EquilibriumModel:
         model, data = self.model, self.data
         pin.computeJointJacobians(model, data, q)
         pin.updateFramePlacements(model, data)
-        fext = self._fext
-        for f in fext:
-            f.setZero()
+        for f in self._joint_force.values():
+            f.fill(0.0)
         rot_terms = []
-        self.d_residual_dlambda.fill(0.0)
-        for i, (e, fid, frame) in enumerate(zip(self.effectors, self.frame_ids, self.frames)):
-            placement = data.oMf[fid]
-            self.placements[e.name] = placement
+        dF_dlam = self.d_residual_dlambda
+        for i, (e, fid) in enumerate(zip(self.effectors, self.frame_ids)):
             J_world = pin.getFrameJacobian(model, data, fid, LWA)
             self.jacobians_world[e.name] = J_world
-            sl = self.slices[e.name]
+            cols = dF_dlam[:, self.slices[e.name]]
             if e.kind == "plane":
                 J_local = pin.getFrameJacobian(model, data, fid, LOCAL)
                 self.jacobians_local[e.name] = J_local
-                self.d_residual_dlambda[:, sl] = -J_local.T
+                np.negative(J_local.T, out=cols)                              # −J_localᵀ
             else:
                 C = contact_rotations[e.name]
-                self.d_residual_dlambda[:, sl] = -J_world[:3].T @ C
+                np.matmul(J_world[:3].T, C, out=cols)
+                np.negative(cols, out=cols)                                   # −J_linᵀ C
             if active is not None and not active[i]:
                 continue
-            w = wrenches[sl]
+            w = wrenches[self.slices[e.name]]
+            X = self._to_parent[i]
             if e.kind == "plane":
-                f_local = pin.Force(w[:3], w[3:])
+                f_joint = X @ w                                               # wrench [f; τ] in the frame
             else:
-                phi = contact_rotations[e.name] @ w
+                phi = C @ w                                                   # world force
                 if not np.any(phi):
                     continue
-                f_local = pin.Force(placement.rotation.T @ phi, np.zeros(3))
+                R = self.placements[e.name].rotation
+                f_joint = X[:, :3] @ (R.T @ phi)                              # force [Rᵀφ; 0] in the frame
                 rot_terms.append((J_world, phi))
-            fext[frame.parentJoint] += frame.placement.act(f_local)
-        self.residual[:] = pin.computeStaticTorque(model, data, q, fext)
+            self._joint_force[self._parents[i]] += f_joint
         if derivatives:
-            self.d_residual_dq[:] = pin.computeStaticTorqueDerivatives(model, data, q, fext)
+            self.d_residual_dq[:] = pin.computeStaticTorqueDerivatives(model, data, q, self._fext)
+            self.residual[:] = data.tau       # the derivative pass also evaluates g − Σ Jᵀf
             # point forces are fixed in the world, not in the moving frame: add ∂(R)/∂q part
             for J_world, phi in rot_terms:
-                self.d_residual_dq -= J_world[:3].T @ skew(phi) @ J_world[3:]
+                np.matmul(J_world[:3].T @ skew(phi), J_world[3:], out=self._rot_term)
+                self.d_residual_dq -= self._rot_term
+        else:
+            self.residual[:] = pin.computeStaticTorque(model, data, q, self._fext)
 
     def placement(self, name: str) -> pin.SE3:
         return self.placements[name]
