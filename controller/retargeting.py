@@ -49,7 +49,13 @@ class RetargetingState:
 
 
 class RetargetingQP:
-    """Builds and solves the retargeting QP; owns one ProxSuite object of fixed dimension."""
+    """Builds and solves the retargeting QP; owns one ProxSuite object of fixed dimension.
+
+    The problem data are preallocated arrays, filled in place by :meth:`build`. The blocks that only
+    depend on which effectors are in contact (identity rows pinning a free effector's wrench rate,
+    polytope matrices, always-satisfied rows of free effectors, the pose-cost weights) are written
+    by :meth:`_set_structure` when that set changes, not every tick.
+    """
 
     def __init__(self, robot: Robot, eps_abs: float = 1e-7):
         self.robot = robot
@@ -84,9 +90,33 @@ class RetargetingQP:
         self.joint_weight_diag[:6] = robot.base_weight
         self.joint_weight_diag[6:nv] = robot.posture_velocity_weight + robot.posture_weight
         self.H0 = np.diag(self.joint_weight_diag)
-        self.A_full = np.zeros((nv, self.nx))
-        self.eye = {k: np.eye(k) for k in (3, 6)}
-        self.offsets = {e.name: polytope_offset(self.polytopes[e.name].shape[0], 0.0, 0.0) for e in self.effectors}
+        # Stacked rows over x: [∂F/∂(q, λ) (nv rows: 6 base, n joints); pose rows (up to 6 per effector)].
+        # Its rows 6: form the least-squares cost ‖M x + c‖²_w of the torques (9d) and the poses (9b).
+        n_pose = 6 * len(self.effectors)
+        self._rows = np.zeros((nv + n_pose, self.nx))
+        self.A_full = self._rows[:nv]                     # (nv, nx) = [∂F/∂q, ∂F/∂λ]
+        self._cost_c = np.zeros(n + n_pose)               # c: [F_j; −e_pose] / dt
+        self._cost_w = np.zeros(n + n_pose)               # w: [torque weights; pose weights]
+        self._cost_w[:n] = robot.torque_weight
+        # (9m) wrench rates and the unbounded base velocity: constant box bounds
+        self.l_box[:6], self.u_box[:6] = -np.inf, np.inf
+        self.l_box[nv:], self.u_box[nv:] = -self.rate_limits, self.rate_limits
+        self._neg_velocity_limit = -robot.velocity_limit
+        # per effector, in config order: (effector, wrench slice, its columns in x, its polytope rows)
+        self._layout = [(e, self.slices[e.name], slice(nv + self.slices[e.name].start, nv + self.slices[e.name].stop),
+                         self.row_slices[e.name]) for e in self.effectors]
+        #: polytopes of all effectors as one block-diagonal matrix (rows n: of C, columns λ) and offsets c
+        self._polytope_all = np.zeros((self.n_in - n, m))
+        for e, sl, _, rs in self._layout:
+            self._polytope_all[rs.start - n:rs.stop - n, sl] = self.polytopes[e.name]
+        self._polytope_offset = np.zeros(self.n_in - n)
+        self._free_rows = np.zeros(self.n_in, bool)      # polytope rows of free effectors (always satisfied)
+        # (9e) stacked wrench-target weights (diagonal of H's λ̇ block) and targets; 0 for free effectors
+        self._wrench_weight = np.zeros(m)
+        self._wrench_target = np.zeros(m)
+        self._wrench_diag = np.arange(nv, self.nx) * (self.nx + 1)   # flat indices of that diagonal
+        self._pose_rows = 0      # pose rows in use: 6 per free effector, 3 per enabled point contact
+        self._structure: tuple[bool, ...] | None = None
         self.qp = proxsuite.proxqp.dense.QP(self.nx, self.n_eq, self.n_in, True)
         self.qp.settings.eps_abs = eps_abs
         self.qp.settings.eps_rel = 0.0
@@ -97,6 +127,33 @@ class RetargetingQP:
         self.last_iterations = 0
         self.base_residual = np.zeros(6)
 
+    def _set_structure(self, in_contact: tuple[bool, ...]) -> None:
+        """Write the blocks that depend only on which effectors are in contact (config order)."""
+        A, b, C, l, u = self.A, self.b, self.C, self.l, self.u
+        A.fill(0.0)
+        b.fill(0.0)
+        C.fill(0.0)
+        self._free_rows.fill(False)
+        self._wrench_weight.fill(0.0)
+        self._wrench_target.fill(0.0)
+        w, r = self._cost_w[self.robot.n:], 0
+        for (e, sl, col, rs), contact in zip(self._layout, in_contact):
+            if contact:
+                C[rs, col] = self.polytopes[e.name]      # (9k) polytope at the predicted wrench
+                u[rs] = np.inf
+                if e.kind == "point":                    # soft orientation of an enabled point contact
+                    w[r:r + 3] = e.pose_weight[1]
+                    r += 3
+            else:
+                A[6 + sl.start:6 + sl.stop, col] = np.eye(e.size)   # free effector: wrench rate pinned to zero
+                self._free_rows[rs] = True
+                l[rs], u[rs] = -1.0, 1.0
+                w[r:r + 3] = e.pose_weight[0]        # (9b) pose toward the processed target
+                w[r + 3:r + 6] = e.pose_weight[1]
+                r += 6
+        self._pose_rows = r
+        self._structure = in_contact
+
     def build(self, state: RetargetingState, contacts: dict[str, ContactState],
               frozen: dict[str, pin.SE3], targets: dict[str, pin.SE3], q_ref: np.ndarray,
               kinematics_done: bool = False) -> None:
@@ -104,97 +161,88 @@ class RetargetingQP:
 
         With ``kinematics_done`` the caller has already run ``self.eq.update`` at ``state.q``.
         """
-        robot, dt, nv = self.robot, self.dt, self.robot.nv
-        rotations = {name: s.rotation for name, s in contacts.items()}
-        active = np.array([contacts[e.name].in_contact for e in self.effectors])
+        robot, dt, nv, n = self.robot, self.dt, self.robot.nv, self.robot.n
+        in_contact = tuple([contacts[e.name].in_contact for e in self.effectors])
         eq = self.eq
         if not kinematics_done:
-            eq.update(state.q, state.wrenches, rotations, active)
+            eq.update(state.q, state.wrenches, {name: s.rotation for name, s in contacts.items()},
+                      np.array(in_contact))
+        if in_contact != self._structure:
+            self._set_structure(in_contact)
         F = eq.residual
         A_full = self.A_full                                           # (nv, nx)
         A_full[:, :nv] = eq.d_residual_dq
         A_full[:, nv:] = eq.d_residual_dlambda
         A_j, F_j = A_full[6:], F[6:]
-        H, g = self.H, self.g
-        # (9f) step regularisation and (9c) reference posture
-        np.copyto(H, self.H0)
-        g.fill(0.0)
-        posture_err = np.clip(q_ref[7:] - state.q[7:], -robot.posture_clamp, robot.posture_clamp)
-        g[6:nv] = -robot.posture_weight * posture_err / dt
-        # (9d) joint torques after the step: ‖F_j + dt A_j x‖²_W  →  ‖A_j x + F_j/dt‖²_W
-        WA = robot.torque_weight[:, None] * A_j
-        H += A_j.T @ WA
-        g += WA.T @ (F_j / dt)
         A, b, C, l, u = self.A, self.b, self.C, self.l, self.u
-        A.fill(0.0)
-        C.fill(0.0)
-        # (9g) floating-base equilibrium after the step
+        rows, c = self._rows, self._cost_c
+        # (9g) floating-base equilibrium after the step: A_b x = −F_b/dt (b is divided by dt below)
         A[:6] = A_full[:6]
-        b[:6] = -F[:6] / dt
+        b[:6] = -F[:6]
         self.base_residual[:] = F[:6]
         # (9j) torque limits at the predicted state
-        C[:robot.n] = A_j
-        l[:robot.n] = (-robot.torque_limit - F_j) / dt
-        u[:robot.n] = (robot.torque_limit - F_j) / dt
-        row = 6
-        for e in self.effectors:
-            s = contacts[e.name]
-            sl = self.slices[e.name]
-            col = slice(nv + sl.start, nv + sl.stop)
+        C[:n] = A_j
+        l[:n] = (-robot.torque_limit - F_j) / dt
+        u[:n] = (robot.torque_limit - F_j) / dt
+        # (9d) joint torques after the step: ‖F_j + dt A_j x‖²_W  →  ‖A_j x + F_j/dt‖²_W (rows 6:nv, c[:n])
+        c[:n] = F_j
+        r = nv                                                         # next pose row
+        for (e, sl, _, rs), contact in zip(self._layout, in_contact):
             J = eq.jacobians_world[e.name]
             placement = eq.placements[e.name]
-            rs = self.row_slices[e.name]
-            k = e.size
-            if s.in_contact:
-                # (9h) the contact stays at its frozen pose
+            row = 6 + sl.start
+            if contact:
+                # (9h) the contact stays at its frozen pose: J v = [e_p; e_R]/dt
+                s = contacts[e.name]
                 target = frozen[e.name]
                 e_p = target.translation - placement.translation
+                e_R = rotation_error(target.rotation, placement.rotation)
                 if e.kind == "plane":
                     A[row:row + 6, :nv] = J
-                    b[row:row + 3] = e_p / dt
-                    b[row + 3:row + 6] = rotation_error(target.rotation, placement.rotation) / dt
+                    b[row:row + 3] = e_p
+                    b[row + 3:row + 6] = e_R
                 else:
                     A[row:row + 3, :nv] = J[:3]
-                    b[row:row + 3] = e_p / dt
-                    # soft orientation of an enabled point contact
-                    e_R = clamp_norm(rotation_error(target.rotation, placement.rotation), e.pose_clamp[1]) / dt
-                    Ja = J[3:]
-                    H[:nv, :nv] += e.pose_weight[1] * (Ja.T @ Ja)
-                    g[:nv] -= e.pose_weight[1] * (Ja.T @ e_R)
+                    b[row:row + 3] = e_p
+                    # soft orientation of an enabled point contact: ‖J_ang v − clamp(e_R)/dt‖²
+                    rows[r:r + 3, :nv] = J[3:]
+                    c[r - 6:r - 3] = -clamp_norm(e_R, e.pose_clamp[1])
+                    r += 3
                 # (9e) wrench toward its target (regularisation, disabling or pushing)
-                w = s.wrench_weight()
-                lam = state.wrenches[sl]
-                H[col, col] += w * self.eye[k]
-                g[col] -= w * (s.wrench_target() - lam) / dt
-                # (9k) polytope at the predicted wrench, (9m) rates
-                P = self.polytopes[e.name]
-                C[rs, col] = P
-                c = self.offsets[e.name]
-                c[0], c[1] = -s.f_min, s.f_max
-                l[rs] = -(P @ lam + c) / dt
-                u[rs] = np.inf
+                self._wrench_weight[sl] = s.wrench_weight()
+                self._wrench_target[sl] = s.wrench_target()
+                # (9k) polytope offset: normal-force bounds f_min ≤ fz ≤ f_max
+                self._polytope_offset[rs.start - n] = -s.f_min
+                self._polytope_offset[rs.start - n + 1] = s.f_max
             else:
-                # free effector: wrench rate pinned to zero, pose toward the processed target (9b)
-                A[row:row + k, col] = self.eye[k]
-                b[row:row + k] = 0.0
-                l[rs], u[rs] = -1.0, 1.0
-                self.l_box[col] = -e.rate_limits
-                self.u_box[col] = e.rate_limits
+                # free effector: ‖J v − [clamp(e_p); clamp(e_R)]/dt‖²_W toward the processed target (9b)
                 target = targets[e.name]
-                err = np.concatenate([
-                    clamp_norm(target.translation - placement.translation, e.pose_clamp[0]),
-                    clamp_norm(rotation_error(target.rotation, placement.rotation), e.pose_clamp[1]),
-                ]) / dt
-                wv = np.repeat(e.pose_weight, 3)
-                WJ = wv[:, None] * J
-                H[:nv, :nv] += J.T @ WJ
-                g[:nv] -= WJ.T @ err
-            row += k
-        # (9m) wrench rates, (9i, 9l) joint positions and velocities as box bounds on v
+                rows[r:r + 6, :nv] = J
+                c[r - 6:r - 3] = -clamp_norm(target.translation - placement.translation, e.pose_clamp[0])
+                c[r - 3:r] = -clamp_norm(rotation_error(target.rotation, placement.rotation), e.pose_clamp[1])
+                r += 6
+        b /= dt
+        # (9f) step regularisation, (9c) reference posture, then the stacked costs ‖M x + c/dt‖²_w
+        H, g = self.H, self.g
+        np.copyto(H, self.H0)
+        g.fill(0.0)
+        posture_err = np.minimum(np.maximum(q_ref[7:] - state.q[7:], -robot.posture_clamp), robot.posture_clamp)
+        g[6:nv] = -robot.posture_weight * posture_err / dt
+        M, c = rows[6:r], c[:r - 6]
+        c /= dt
+        WM = self._cost_w[:r - 6, None] * M
+        H += M.T @ WM
+        g += WM.T @ c
+        # (9e) ‖λ̇ − (λ_target − λ)/dt‖²_w on the λ̇ diagonal (w = 0 for free effectors)
+        lam = state.wrenches
+        H.flat[self._wrench_diag] += self._wrench_weight
+        g[nv:] -= self._wrench_weight * (self._wrench_target - lam) / dt
+        # (9k) polytopes at the predicted wrench: C λ̇ ≥ −(C λ + c)/dt; free effectors' rows stay in [−1, 1]
+        l[n:] = -(self._polytope_all @ lam + self._polytope_offset) / dt
+        l[self._free_rows] = -1.0
+        # (9i, 9l) joint positions and velocities as box bounds on v
         qj = state.q[7:]
-        self.l_box[:6], self.u_box[:6] = -np.inf, np.inf
-        self.l_box[nv:], self.u_box[nv:] = -self.rate_limits, self.rate_limits
-        self.l_box[6:nv] = np.minimum(np.maximum(-robot.velocity_limit, (robot.position_lower - qj) / dt), 0.0)
+        self.l_box[6:nv] = np.minimum(np.maximum(self._neg_velocity_limit, (robot.position_lower - qj) / dt), 0.0)
         self.u_box[6:nv] = np.maximum(np.minimum(robot.velocity_limit, (robot.position_upper - qj) / dt), 0.0)
         self._A_j, self._F_j = A_j, F_j
 

@@ -37,6 +37,17 @@ class ContactState:
     push_force: float | None = None        # N, commanded normal force in pushing mode
     push_target: np.ndarray | None = None  # wrench target tracked in pushing mode
     rotation: np.ndarray = field(default_factory=lambda: np.eye(3))  # contact frame (point contacts)
+    #: read-only weight vectors (disabling, push, enabled) and the zero target, computed once from ``config``
+    _vectors: tuple[np.ndarray, ...] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        c = self.config
+        shape = np.asarray(c.wrench_weight_shape, float)
+        vectors = (c.wrench_weight_disabling * shape, np.full(c.size, c.wrench_weight_push),
+                   c.wrench_weight_enabled * shape, np.zeros(c.size))
+        for v in vectors:
+            v.flags.writeable = False
+        self._vectors = vectors
 
     @property
     def in_contact(self) -> bool:
@@ -48,17 +59,18 @@ class ContactState:
         return self.config.normal_force_max
 
     def wrench_weight(self) -> np.ndarray:
-        """Per-component weight of the wrench-target cost."""
-        c = self.config
+        """Per-component weight of the wrench-target cost (a shared read-only array)."""
+        disabling, push, enabled, _ = self._vectors
         if self.phase is Phase.DISABLING:
-            return c.wrench_weight_disabling * np.asarray(c.wrench_weight_shape)
+            return disabling
         if self.push_target is not None:
-            return np.full(c.size, c.wrench_weight_push)
-        return c.wrench_weight_enabled * np.asarray(c.wrench_weight_shape)
+            return push
+        return enabled
 
     def wrench_target(self) -> np.ndarray:
+        """The wrench the cost pulls toward: the push target, else zero (a shared read-only array)."""
         return self.push_target if self.push_target is not None and self.phase is not Phase.DISABLING \
-            else np.zeros(self.config.size)
+            else self._vectors[3]
 
 
 class ContactSwitcher:
