@@ -1,0 +1,149 @@
+"""The ``seiko`` command line.
+
+    seiko scenario run FILE_OR_NAME [--controller kinematic] [--record OUT.rrd] [--metrics OUT.json]
+                                    [--duration S] [--no-meshes]
+    seiko scenario list
+    seiko scenario validate FILE_OR_NAME
+
+Exit codes: 0 success, 2 a bad scenario, argument or unavailable controller (one line per error,
+no traceback), 1 an unexpected failure. New command groups register in :data:`COMMANDS`
+(``seiko run``, ``seiko robot``, ``seiko control``, ``seiko api`` come later).
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")   # tiny matrices: BLAS threads cost ~40 % of a tick
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import sys  # noqa: E402
+from collections.abc import Callable  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+EXIT_OK, EXIT_FAILURE, EXIT_USAGE = 0, 1, 2
+
+
+class UsageError(Exception):
+    """A user error: printed as ``seiko: <message>`` and exit code 2."""
+
+
+# --- seiko scenario ... --------------------------------------------------------------------------
+def _add_scenario(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("scenario", help="run, list and validate scenario files")
+    verbs = p.add_subparsers(dest="verb", required=True, metavar="{run,list,validate}")
+    run = verbs.add_parser("run", help="run a scenario (a shipped name or a YAML file)")
+    run.add_argument("scenario", metavar="FILE_OR_NAME")
+    run.add_argument("--controller", choices=("kinematic", "open_loop", "admittance", "seiko"),
+                     help="override the scenario's controller")
+    run.add_argument("--record", metavar="OUT.rrd", type=Path, help="write a Rerun recording")
+    run.add_argument("--metrics", metavar="OUT.json", type=Path, help="write the metrics as JSON")
+    run.add_argument("--duration", metavar="S", type=float, help="simulated seconds (default: the scenario's)")
+    run.add_argument("--no-meshes", action="store_true", help="leave the robot meshes out of the recording")
+    run.set_defaults(func=cmd_scenario_run)
+    lst = verbs.add_parser("list", help="list the shipped scenarios")
+    lst.set_defaults(func=cmd_scenario_list)
+    val = verbs.add_parser("validate", help="check a scenario file; exit 2 naming each bad field")
+    val.add_argument("scenario", metavar="FILE_OR_NAME")
+    val.set_defaults(func=cmd_scenario_validate)
+
+
+def cmd_scenario_run(args) -> int:
+    from server.pipeline import ControllerNotAvailable
+    from server.runner import ScenarioRunner
+    from server.scenario import load_scenario
+
+    if args.duration is not None and not (args.duration > 0 and args.duration < float("inf")):
+        raise UsageError(f"--duration: must be a finite number > 0 s, got {args.duration}")
+    scenario = load_scenario(args.scenario)
+    try:
+        runner = ScenarioRunner(scenario, controller=args.controller, record_path=args.record,
+                                meshes=not args.no_meshes)
+    except ControllerNotAvailable as exc:
+        raise UsageError(str(exc)) from None
+    metrics = runner.run(duration=args.duration)
+    if args.metrics is not None:
+        args.metrics.parent.mkdir(parents=True, exist_ok=True)
+        args.metrics.write_text(json.dumps(metrics, indent=2) + "\n", encoding="utf-8")
+    print(summary(metrics))
+    if args.record is not None:
+        print(f"recording: {args.record}")
+    if args.metrics is not None:
+        print(f"metrics:   {args.metrics}")
+    return EXIT_OK
+
+
+def summary(m: dict) -> str:
+    """A short human summary of a run's metrics."""
+    t = m["timing_ms"]["retargeting"]
+    lines = [f"scenario {m['scenario']} ({m['controller']}): sim {m['sim_time_s']:.3f} s, wall "
+             f"{m['wall_time_s']:.2f} s, RTF {m['realtime_factor']:.2f}",
+             f"retargeting: median {t['median']:.3f} ms, p99 {t['p99']:.3f} ms, max {t['max']:.2f} ms",
+             f"solver failures: {m['solver_failures']}, rejected commands: {len(m['rejected_commands'])}, "
+             f"fell: {m['fell']}"]
+    for name, c in m["contacts"].items():
+        f = ", ".join(f"{x:8.2f}" for x in c["final_desired_force"])
+        lines.append(f"  {name:<11} {c['phase']:<9} force [{f}] N")
+    for r in m["rejected_commands"]:
+        lines.append(f"  rejected at {r['time']:.3f} s, events[{r['event']}]: {r['message']}")
+    lines += [f"  note: {n}" for n in m["notes"]]
+    return "\n".join(lines)
+
+
+def cmd_scenario_list(args) -> int:
+    from server.scenario import list_scenarios
+
+    items = list_scenarios()
+    width = max((len(s.name) for s in items), default=0)
+    for s in items:
+        print(f"{s.name:<{width}}  {s.description}")
+    return EXIT_OK
+
+
+def cmd_scenario_validate(args) -> int:
+    from server.scenario import load_scenario
+
+    scn = load_scenario(args.scenario)
+    print(f"{scn.source}: ok ({scn.name}, {scn.duration} s, {len(scn.events)} events, controller {scn.controller})")
+    return EXIT_OK
+
+
+# --- entry ---------------------------------------------------------------------------------------
+COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [_add_scenario]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="seiko", description="SEIKO Teleop: multi-contact humanoid teleoperation")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for add in COMMANDS:
+        add(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``seiko`` console script; returns the exit code."""
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:           # argparse: 2 on a usage error, 0 on --help
+        return int(exc.code or 0)
+    from server.scenario import ScenarioError
+
+    try:
+        return args.func(args)
+    except ScenarioError as exc:
+        where = f"{exc.source}: " if exc.source else ""
+        for line in str(exc).splitlines():
+            print(f"seiko: {where}{line}", file=sys.stderr)
+        return EXIT_USAGE
+    except UsageError as exc:
+        print(f"seiko: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("seiko: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,346 @@
+"""Rerun recordings of a run: the only module that calls Rerun (pinned ``rerun-sdk`` 0.41).
+
+Everything is on the timeline ``sim_time`` (simulated seconds). Units are the project's (SI,
+``docs/conventions.md``); Rerun's quaternions are ``xyzw`` like ours, so no conversion is needed at
+this border. Entity paths (``<e>`` an effector name, ``<source>`` ``desired`` now, ``measured`` later):
+
+- ``contacts/<e>/force/<source>`` Scalars ``[fx, fy, fz]`` N, contact frame
+- ``contacts/<e>/torque/<source>`` Scalars ``[τx, τy, τz]`` N·m, sole frame (plane contacts)
+- ``contacts/<e>/enabled`` Scalars ``[0 | 1]`` (1 while the contact is in the problem)
+- ``effectors/<e>/position/target`` and ``…/desired`` Scalars ``[x, y, z]`` m, world
+- ``robot/base/position`` Scalars ``[x, y, z]`` m, world; ``timing/retargeting_ms`` Scalars ms
+- ``world/robot/<geometry>`` Asset3D (static) moved by Transform3D at ``frame_rate`` Hz;
+  ``world/effectors/<e>/target`` Points3D; ``world/contacts/<e>/force`` Arrows3D (``ARROW_SCALE`` m/N);
+  ``world/env/<i>`` Boxes3D of the environment objects
+- ``scenario`` TextDocument (resolved YAML, static); ``events`` TextLog (commands, rejections, phases)
+
+Scalars are buffered in preallocated numpy arrays and written with ``send_columns`` in chunks of
+``chunk`` samples, not logged per tick. A new series is one call:
+``recorder.scalars(contact_force_path(name, "measured"), t, f)``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+import rerun as rr
+import rerun.blueprint as rrb
+
+from controller.geometry import frame_from_normal, matrix_to_quat_xyzw, rpy_to_matrix
+
+ARROW_SCALE = 1e-3          # m per N for the contact-force arrows in the 3D view
+APPLICATION_ID = "seiko_teleop"
+TIMELINE = "sim_time"
+SERIES_NAMES = {"force": ("fx", "fy", "fz"), "torque": ("τx", "τy", "τz"), "position": ("x", "y", "z")}
+
+
+def contact_force_path(effector: str, source: str = "desired") -> str:
+    return f"contacts/{effector}/force/{source}"
+
+
+def contact_torque_path(effector: str, source: str = "desired") -> str:
+    return f"contacts/{effector}/torque/{source}"
+
+
+def effector_position_path(effector: str, source: str) -> str:
+    return f"effectors/{effector}/position/{source}"
+
+
+_COLUMNS: dict[str, Callable[[np.ndarray], object]] = {
+    "scalars": lambda d: rr.Scalars.columns(scalars=d[:, 0] if d.shape[1] == 1 else d),
+    "transform": lambda d: rr.Transform3D.columns(translation=d[:, :3], quaternion=d[:, 3:7]),
+    "point": lambda d: rr.Points3D.columns(positions=d),
+    "arrow": lambda d: rr.Arrows3D.columns(origins=d[:, :3], vectors=d[:, 3:6]),
+}
+
+
+class _Buffer:
+    """Preallocated rows ``(chunk, width)`` and their times (s) for one entity."""
+
+    def __init__(self, kind: str, width: int, chunk: int):
+        self.kind, self.n = kind, 0
+        self.times = np.empty(chunk)
+        self.data = np.empty((chunk, width))
+
+    def full(self) -> bool:
+        return self.n == len(self.times)
+
+
+class _Table:
+    """Scalar series sampled together: one preallocated row per sample, a column slice per entity."""
+
+    def __init__(self, layout: dict[str, int], chunk: int):
+        self.slices, width = {}, 0
+        for entity, w in layout.items():
+            self.slices[entity] = slice(width, width + w)
+            width += w
+        self.n = 0
+        self.times = np.empty(chunk)
+        self.data = np.empty((chunk, width))
+
+
+class Recorder:
+    """Writes one ``.rrd`` file through an explicit :class:`rerun.RecordingStream`.
+
+    ``robot`` is a :class:`controller.robot.Robot`; ``world`` the scenario's ``sim.spec`` objects;
+    ``scenario_yaml`` the resolved scenario text. ``frame_rate`` (Hz) is the rate of the 3D view;
+    ``meshes=False`` leaves the robot meshes out (smaller files).
+    """
+
+    def __init__(self, path: str | Path, robot, *, scenario_yaml: str | None = None, world=(),
+                 frame_rate: float = 25.0, chunk: int = 2048, meshes: bool = True,
+                 recording_name: str | None = None):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.robot, self.chunk = robot, chunk
+        self.frame_period = 1.0 / frame_rate
+        self._next_frame = 0.0
+        self._buffers: dict[str, _Buffer] = {}
+        self._tables: dict[str, _Table] = {}
+        self.rec = rr.RecordingStream(APPLICATION_ID)
+        self.rec.save(str(self.path), default_blueprint=default_blueprint(list(robot.effectors)))
+        if recording_name:
+            self.rec.send_recording_name(recording_name)
+        self._closed = False
+        if scenario_yaml is not None:
+            self.rec.log("scenario", rr.TextDocument(scenario_yaml), static=True)
+        self._geoms = _visual_model(str(robot.urdf_path), str(robot.package_dir)) if meshes else None
+        if self._geoms is not None:
+            self._log_meshes()
+        for i, obj in enumerate(world):
+            self._log_world_object(i, obj)
+        layout: dict[str, int] = {}
+        for name, cfg in robot.effectors.items():
+            layout[contact_force_path(name)] = 3
+            if cfg.kind == "plane":
+                layout[contact_torque_path(name)] = 3
+            layout[f"contacts/{name}/enabled"] = 1
+            layout[effector_position_path(name, "target")] = 3
+            layout[effector_position_path(name, "desired")] = 3
+        layout["robot/base/position"] = 3
+        self._slots = self.add_table("state", layout).slices
+        for name in robot.effectors:
+            self.rec.log(f"world/effectors/{name}/target", rr.Points3D.from_fields(radii=0.02), static=True)
+            self.rec.log(f"world/contacts/{name}/force", rr.Arrows3D.from_fields(radii=0.008), static=True)
+
+    # --- generic, buffered -----------------------------------------------------------------
+    def scalars(self, entity: str, t: float, values) -> None:
+        """Buffer one sample of a scalar series (``values`` a number or a vector) at ``t`` s."""
+        self._put(entity, "scalars", t, values)
+
+    def text(self, entity: str, t: float, text: str, level: str = "INFO") -> None:
+        """Log a text line (rare events: commands, rejections, phase changes) at ``t`` s."""
+        self.rec.set_time(TIMELINE, duration=t)
+        self.rec.log(entity, rr.TextLog(text, level=level))
+
+    def add_table(self, name: str, layout: dict[str, int]) -> _Table:
+        """Register scalar series written together (``layout``: entity → width); see :meth:`row`."""
+        table = self._tables[name] = _Table(layout, self.chunk)
+        for entity, width in layout.items():
+            self._style(entity, width)
+        return table
+
+    def row(self, name: str, t: float) -> np.ndarray:
+        """The next row of table ``name`` at ``t`` s, to fill in place through the table's slices."""
+        table = self._tables[name]
+        if table.n == len(table.times):
+            self._write_table(table)
+        table.times[table.n] = t
+        table.n += 1
+        return table.data[table.n - 1]
+
+    def _write_table(self, table: _Table) -> None:
+        if table.n:
+            index = [rr.TimeColumn(TIMELINE, duration=table.times[:table.n])]
+            for entity, sl in table.slices.items():
+                rr.send_columns(entity, indexes=index, columns=_COLUMNS["scalars"](table.data[:table.n, sl]),
+                                recording=self.rec)
+            table.n = 0
+
+    def _put(self, entity: str, kind: str, t: float, values) -> None:
+        buf = self._buffers.get(entity)
+        if buf is None:
+            values = np.atleast_1d(np.asarray(values, float))
+            buf = self._buffers[entity] = _Buffer(kind, values.size, self.chunk)
+            if kind == "scalars":
+                self._style(entity, values.size)
+        buf.times[buf.n] = t
+        buf.data[buf.n] = values
+        buf.n += 1
+        if buf.full():
+            self._write(entity, buf)
+
+    def _style(self, entity: str, width: int) -> None:
+        parts = entity.split("/")
+        names = SERIES_NAMES.get(parts[-2]) if len(parts) >= 2 else None
+        if names is not None and len(names) == width:
+            self.rec.log(entity, rr.SeriesLines(names=[f"{n} ({parts[-1]})" for n in names]), static=True)
+        elif width == 1:
+            self.rec.log(entity, rr.SeriesLines(names=[parts[-1]]), static=True)
+
+    def _write(self, entity: str, buf: _Buffer) -> None:
+        if buf.n:
+            rr.send_columns(entity, indexes=[rr.TimeColumn(TIMELINE, duration=buf.times[:buf.n])],
+                            columns=_COLUMNS[buf.kind](buf.data[:buf.n]), recording=self.rec)
+            buf.n = 0
+
+    def flush(self) -> None:
+        """Write every buffered sample to the file."""
+        for entity, buf in self._buffers.items():
+            self._write(entity, buf)
+        for table in self._tables.values():
+            self._write_table(table)
+        self.rec.flush()
+
+    def close(self) -> None:
+        """Flush and finish the file (idempotent)."""
+        if not self._closed:
+            self.flush()
+            self.rec.disconnect()
+            self._closed = True
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    # --- what a tick of the stack produces -------------------------------------------------
+    def log_retargeter(self, t: float, retargeter, retargeting_ms: float | None = None) -> None:
+        """Buffer the retargeting's desired state at ``t`` s: contact wrenches (override applied),
+        contact enabled flags, effector targets and desired positions, base position, timing; and
+        the 3D view when a frame is due."""
+        row, slots = self.row("state", t), self._slots
+        for name, cfg in self.robot.effectors.items():
+            w = retargeter.desired_wrench(name)
+            row[slots[contact_force_path(name)]] = w[:3]
+            if cfg.kind == "plane":
+                row[slots[contact_torque_path(name)]] = w[3:6]
+            row[slots[f"contacts/{name}/enabled"]] = 1.0 if retargeter.contacts[name].in_contact else 0.0
+            row[slots[effector_position_path(name, "target")]] = retargeter.target_pose(name).translation
+            row[slots[effector_position_path(name, "desired")]] = retargeter.effector_pose(name).translation
+        row[slots["robot/base/position"]] = retargeter.state.q[:3]
+        if retargeting_ms is not None:
+            self.scalars("timing/retargeting_ms", t, retargeting_ms)
+        if t >= self._next_frame - 1e-9:
+            self._next_frame = t + self.frame_period
+            self._frame(t, retargeter)
+
+    def _frame(self, t: float, retargeter) -> None:
+        if self._geoms is not None:
+            model, data, gmodel, gdata = self._geoms
+            pin.forwardKinematics(model, data, retargeter.state.q)
+            pin.updateGeometryPlacements(model, data, gmodel, gdata)
+            for g, M in zip(gmodel.geometryObjects, gdata.oMg):
+                self._put(f"world/robot/{g.name}", "transform", t,
+                          np.concatenate([M.translation, matrix_to_quat_xyzw(M.rotation)]))
+        for name, cfg in self.robot.effectors.items():
+            self._put(f"world/effectors/{name}/target", "point", t, retargeter.target_pose(name).translation)
+            pose = retargeter.effector_pose(name)
+            R = pose.rotation if cfg.kind == "plane" else retargeter.contacts[name].rotation
+            f = R @ retargeter.desired_wrench(name)[:3] if retargeter.contacts[name].in_contact else np.zeros(3)
+            self._put(f"world/contacts/{name}/force", "arrow", t, np.concatenate([pose.translation, ARROW_SCALE * f]))
+
+    # --- static content --------------------------------------------------------------------
+    def _log_meshes(self) -> None:
+        _, _, gmodel, _ = self._geoms
+        for g in gmodel.geometryObjects:
+            entity = f"world/robot/{g.name}"
+            color = (np.clip(np.asarray(g.meshColor, float), 0, 1) * 255).astype(np.uint8)
+            kind = g.meshPath.upper()
+            if kind == "CYLINDER":
+                self.rec.log(entity, rr.Cylinders3D(lengths=[2 * g.geometry.halfLength], radii=[g.geometry.radius],
+                                                    colors=[color]), static=True)
+            elif kind == "BOX":
+                self.rec.log(entity, rr.Boxes3D(half_sizes=[g.geometry.halfSide], colors=[color]), static=True)
+            elif Path(g.meshPath).exists():
+                scale = np.asarray(g.meshScale, float)
+                target = entity if np.allclose(scale, 1.0) else f"{entity}/mesh"
+                if target != entity:
+                    self.rec.log(target, rr.Transform3D(scale=scale), static=True)
+                self.rec.log(target, rr.Asset3D(path=g.meshPath, albedo_factor=color), static=True)
+
+    def _log_world_object(self, i: int, obj) -> None:
+        color = [150, 120, 90, 200]
+        if obj.type == "wall":
+            n = np.asarray(obj.normal, float)
+            n /= np.linalg.norm(n)
+            R = frame_from_normal(n)                      # z along the normal, toward the robot
+            centre = np.asarray(obj.position, float) - n * obj.thickness / 2
+            half = [obj.size[0] / 2, obj.size[1] / 2, obj.thickness / 2]
+        else:
+            R = rpy_to_matrix(obj.rpy)
+            centre, half = np.asarray(obj.position, float), np.asarray(obj.size, float) / 2
+        self.rec.log(f"world/env/{i}", rr.Boxes3D(half_sizes=[half], centers=[centre],
+                                                   quaternions=[matrix_to_quat_xyzw(R)], colors=[color],
+                                                   fill_mode="solid", labels=[obj.type]), static=True)
+
+
+@lru_cache(maxsize=2)
+def _visual_model(urdf_path: str, package_dir: str):
+    """Pinocchio model and visual geometry of the URDF (cached; meshes resolved from package_dir)."""
+    model, _, visual = pin.buildModelsFromUrdf(urdf_path, package_dirs=[package_dir],
+                                               root_joint=pin.JointModelFreeFlyer())
+    return model, model.createData(), visual, pin.GeometryData(visual)
+
+
+def default_blueprint(effectors: list[str]) -> rrb.Blueprint:
+    """3D view beside the contact-force timelines; torques, positions, timing and the scenario in tabs."""
+    forces = [rrb.TimeSeriesView(origin=f"/contacts/{n}/force", name=f"{n} force (N)") for n in effectors]
+    details = rrb.Tabs(
+        rrb.TimeSeriesView(origin="/contacts", contents="/contacts/*/torque/**", name="torques (N·m)"),
+        rrb.TimeSeriesView(origin="/contacts", contents="/contacts/*/enabled", name="enabled"),
+        rrb.TimeSeriesView(origin="/effectors", name="effector positions (m)"),
+        rrb.TimeSeriesView(origin="/robot/base", name="base (m)"),
+        rrb.TimeSeriesView(origin="/timing", name="timing (ms)"),
+        rrb.TextLogView(origin="/events", name="events"),
+        rrb.TextDocumentView(origin="/scenario", name="scenario"),
+    )
+    return rrb.Blueprint(
+        rrb.Horizontal(rrb.Spatial3DView(origin="/world", name="robot"), rrb.Vertical(*forces),
+                       details, column_shares=[3, 2, 2]),
+        rrb.TimePanel(timeline=TIMELINE),
+    )
+
+
+SCALAR_CONTENTS = ("/contacts/**", "/effectors/**", "/robot/**", "/timing/**")
+
+
+class RecordingReader:
+    """Read an ``.rrd`` back (tests, analysis) through a local Rerun server.
+
+    >>> with RecordingReader("run.rrd") as rec:
+    ...     df = rec.dataframe()          # pandas, one row per sim_time, scalar series only
+    ...     cols = rec.columns()          # every column name
+
+    Columns are named ``"<entity>:<Archetype>:<field>"``, e.g.
+    ``"/contacts/left_foot/force/desired:Scalars:scalars"``. Reading the 3D view's entities as a
+    dataframe repeats the static meshes on every row: select them by name, not with ``/**``.
+    """
+
+    def __init__(self, path: str | Path):
+        self.path = str(path)
+
+    def __enter__(self):
+        self._server = rr.server.Server(datasets={"run": [self.path]})
+        self._dataset = self._server.__enter__().client().get_dataset("run")
+        return self
+
+    def __exit__(self, *exc):
+        self._server.__exit__(*exc)
+
+    def columns(self) -> list[str]:
+        """Names of every component column in the recording."""
+        return [c.name for c in self._dataset.schema().component_columns()]
+
+    def entities(self) -> set[str]:
+        return {c.entity_path for c in self._dataset.schema().component_columns()}
+
+    def dataframe(self, contents=SCALAR_CONTENTS):
+        """Rows indexed by ``sim_time`` (a timedelta column) for the entity-path expressions ``contents``."""
+        return self._dataset.filter_contents(list(contents) if not isinstance(contents, str) else contents) \
+            .reader(index=TIMELINE).to_pandas()

@@ -1,0 +1,219 @@
+"""Run a scenario: events → control pipeline → plant, every ``robot.dt`` (2 ms), as fast as possible.
+
+>>> metrics = ScenarioRunner("left_hand_reach", record_path="out.rrd").run(duration=2.0)
+
+Each tick ``k`` (start time ``t_k = k·dt`` s): the events with ``at ≤ t_k`` are applied (a command
+the stack refuses is recorded in ``metrics["rejected_commands"]`` and the run goes on), the pipeline
+steps (retargeting, timed with ``time.perf_counter``), the plant executes the joint commands, the
+state at ``t_{k+1}`` is recorded, and ``on_tick(runner)`` is called with ``runner.time``
+(= ``t_{k+1}``, s), ``runner.retargeter`` and ``runner.last_report`` up to date.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from controller import CommandError, Robot, load_robot
+from server.pipeline import CommandDispatcher, KinematicPlant, describe, make_pipeline
+from server.scenario import RobotInfo, Scenario, ScenarioError, check_scenario, load_scenario
+
+MAX_LISTED = 20       # failures listed individually in the metrics (the count is always complete)
+
+
+class ScenarioRunner:
+    """Runs one :class:`~server.scenario.Scenario` (an object, a shipped name or a file path).
+
+    ``robot``: a loaded :class:`controller.Robot` (loaded from ``scenario.robot`` if None).
+    ``controller``: overrides ``scenario.controller``; modes not in this build raise
+    :class:`~server.pipeline.ControllerNotAvailable`. ``record_path``: write a Rerun ``.rrd``.
+    ``meshes``: include the robot meshes in the recording.
+    """
+
+    def __init__(self, scenario: Scenario | str | Path, robot: Robot | None = None,
+                 controller: str | None = None, record_path: str | Path | None = None, *, meshes: bool = True):
+        self.scenario = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+        self.robot = robot if robot is not None else load_robot(self.scenario.robot)
+        if robot is not None:
+            errors = check_scenario(self.scenario, RobotInfo.from_robot(robot))
+            if errors:
+                raise ScenarioError(errors, self.scenario.source)
+        self.mode = controller or self.scenario.controller
+        self.pipeline = make_pipeline(self.mode, self.robot)
+        self.retargeter = self.pipeline.retargeter
+        init = self.scenario.initial
+        self.retargeter.reset(self.robot.q_default, list(init.contacts),
+                              {k: np.asarray(v, float) for k, v in init.normals.items()})
+        self.plant = KinematicPlant()
+        self.commands = CommandDispatcher(self.scenario, self.retargeter, self.pipeline, self.plant)
+        self.record_path = Path(record_path) if record_path is not None else None
+        self.meshes = meshes
+        self.recorder = None
+        self.time = 0.0                  # s, simulated time of the current state
+        self.tick = 0
+        self.last_report = self.retargeter.last_report
+        self.last_output = None
+        self.rejected: list[dict] = []
+        self.ignored: list[dict] = []
+        self.phase_changes: list[dict] = []
+        self.notes: list[str] = []
+        self.failures = 0
+        self.failure_list: list[dict] = []
+        self.events_applied = 0
+        self._phases = {n: s.phase for n, s in self.retargeter.contacts.items()}
+        self._ran = False
+
+    # --- the loop ---------------------------------------------------------------------------
+    def run(self, duration: float | None = None,
+            on_tick: Callable[[ScenarioRunner], None] | None = None) -> dict:
+        """Run ``duration`` simulated seconds (default: the scenario's); returns the metrics dict."""
+        if self._ran:
+            raise RuntimeError("a ScenarioRunner runs once; make a new one")
+        self._ran = True
+        duration = self.scenario.duration if duration is None else float(duration)
+        if not np.isfinite(duration) or duration <= 0:
+            raise ValueError(f"duration: must be a finite number > 0 s, got {duration}")
+        dt = self.robot.dt
+        n = int(round(duration / dt))
+        self._timing = np.empty(n)
+        self._iterations = np.empty(n, dtype=int)
+        self._note_static()
+        if self.record_path is not None:
+            from server.recording import Recorder  # Rerun is only needed when recording
+            self.recorder = Recorder(self.record_path, self.robot, scenario_yaml=self.scenario.to_yaml(),
+                                     world=self.scenario.world, meshes=self.meshes,
+                                     recording_name=self.scenario.name)
+            self.recorder.log_retargeter(0.0, self.retargeter)
+        wall0 = time.perf_counter()
+        try:
+            for k in range(n):
+                self._tick(k, dt, on_tick)
+        finally:
+            self.wall_time = time.perf_counter() - wall0
+            if self.recorder is not None:
+                t0 = time.perf_counter()
+                self.recorder.close()
+                self.record_write_time = time.perf_counter() - t0
+        return self.metrics()
+
+    def _tick(self, k: int, dt: float, on_tick) -> None:
+        t = k * dt
+        for index, event in self.commands.due(t):
+            self._apply(t, index, event)
+        self.commands.renew_streams(t)
+        out = self.pipeline.step(self.plant.measurement)
+        self.plant.step(out)
+        self.tick, self.time = k + 1, (k + 1) * dt
+        self.last_output, self.last_report = out, out.report
+        self._timing[k], self._iterations[k] = out.retargeting_ms, out.report.iterations
+        if not out.report.ok:
+            self.failures += 1
+            if len(self.failure_list) < MAX_LISTED:
+                self.failure_list.append({"time": self.time, "status": out.report.status, "error": out.report.error})
+            self._log(f"solver failure: {out.report.error}", "ERROR")
+        self._track_phases()
+        if self.recorder is not None:
+            self.recorder.log_retargeter(self.time, self.retargeter, out.retargeting_ms)
+        if on_tick is not None:
+            on_tick(self)
+
+    def _apply(self, t: float, index: int, event) -> None:
+        text = describe(event)
+        try:
+            note = self.commands.apply(t, event)
+        except CommandError as err:
+            self.rejected.append({"time": t, "event": index, "kind": event.kind, "field": err.field,
+                                  "message": str(err)})
+            self._log(f"events[{index}] rejected: {text}: {err}", "WARN", t)
+            return
+        if note is not None:
+            self.ignored.append({"time": t, "event": index, "kind": event.kind, "note": note})
+            self._log(f"events[{index}] ignored: {note}", "WARN", t)
+            return
+        self.events_applied += 1
+        self._log(f"events[{index}]: {text}", "INFO", t)
+
+    def _track_phases(self) -> None:
+        for name, s in self.retargeter.contacts.items():
+            if s.phase is not self._phases[name]:
+                self.phase_changes.append({"time": self.time, "effector": name,
+                                           "from": self._phases[name].value, "to": s.phase.value})
+                self._log(f"{name}: {self._phases[name].value} → {s.phase.value}")
+                self._phases[name] = s.phase
+
+    def _log(self, text: str, level: str = "INFO", t: float | None = None) -> None:
+        if self.recorder is not None:
+            self.recorder.text("events", self.time if t is None else t, text, level)
+
+    def _note_static(self) -> None:
+        if self.mode == "kinematic":
+            if self.scenario.model_error is not None:
+                self.notes.append("model_error ignored: no physics in kinematic mode")
+            if self.scenario.world:
+                self.notes.append("world objects are drawn in the recording only: no physics in kinematic mode")
+
+    # --- results ----------------------------------------------------------------------------
+    def metrics(self) -> dict:
+        """Results of the run so far (JSON-serialisable; units in the key names or the docs)."""
+        rt, ticks = self.retargeter, self.tick
+        timing = self._timing[:ticks] if ticks else np.zeros(1)
+        contacts = {}
+        for name, cfg in self.robot.effectors.items():
+            w = rt.desired_wrench(name)
+            entry = {"final_desired_force": _floats(w[:3])}
+            if cfg.kind == "plane":
+                entry["final_desired_torque"] = _floats(w[3:6])
+            entry.update(enabled=bool(rt.contacts[name].in_contact), phase=rt.contacts[name].phase.value,
+                         override=name in rt.overrides)
+            contacts[name] = entry
+        effectors = {name: {"final_desired_position": _floats(rt.effector_pose(name).translation),
+                            "final_target_position": _floats(rt.target_pose(name).translation)}
+                     for name in self.robot.effectors}
+        not_reached = self.commands.pending
+        notes = list(self.notes)
+        if not_reached:
+            notes.append(f"{not_reached} event(s) after the end of the run were not applied")
+        wall = getattr(self, "wall_time", 0.0)
+        return {
+            "scenario": self.scenario.name,
+            "source": self.scenario.source,
+            "robot": self.robot.name,
+            "controller": self.mode,
+            "sim_time_s": self.time,
+            "ticks": ticks,
+            "dt_s": self.robot.dt,
+            "wall_time_s": wall,
+            "realtime_factor": self.time / wall if wall > 0 else 0.0,
+            "timing_ms": {"retargeting": {"median": float(np.median(timing)),
+                                          "p99": float(np.percentile(timing, 99)),
+                                          "max": float(np.max(timing)), "mean": float(np.mean(timing))}},
+            "qp_iterations": {"median": float(np.median(self._iterations[:ticks])) if ticks else 0.0,
+                              "max": int(np.max(self._iterations[:ticks])) if ticks else 0},
+            "contacts": contacts,
+            "effectors": effectors,
+            "base": {"final_position": _floats(rt.state.q[:3])},
+            "fell": bool(self.plant.fell()),
+            "solver_failures": self.failures,
+            "solver_failure_list": self.failure_list,
+            "rejected_commands": self.rejected,
+            "ignored_events": self.ignored,
+            "phase_changes": self.phase_changes,
+            "events_applied": self.events_applied,
+            "events_not_reached": not_reached,
+            "notes": notes,
+            "recording": str(self.record_path) if self.record_path is not None else None,
+            "recording_write_s": getattr(self, "record_write_time", None),
+        }
+
+
+def _floats(v) -> list[float]:
+    return [float(x) for x in v]
+
+
+def run_scenario(scenario, *, controller: str | None = None, record_path=None, duration: float | None = None,
+                 robot: Robot | None = None, on_tick=None) -> dict:
+    """Convenience: ``ScenarioRunner(...).run(...)``; returns the metrics."""
+    return ScenarioRunner(scenario, robot=robot, controller=controller, record_path=record_path).run(duration, on_tick)
