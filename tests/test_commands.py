@@ -21,11 +21,6 @@ A_LIN, A_ANG = 2.0, 3.0       # m/s², rad/s²
 R_LIN, R_ANG = 0.03, 0.2      # m, rad
 
 
-@pytest.fixture(scope="module")
-def robot():
-    return controller.load_robot()
-
-
 @pytest.fixture
 def flt(robot):
     f = PoseCommandFilter(robot.commands, robot.dt)

@@ -12,17 +12,11 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-import controller
 from controller.equilibrium import EquilibriumModel, static_residual
 from controller.geometry import frame_from_normal
 
 LOCAL = pin.ReferenceFrame.LOCAL
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
-
-
-@pytest.fixture(scope="module")
-def robot():
-    return controller.load_robot()
 
 
 @pytest.fixture(scope="module")

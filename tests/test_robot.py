@@ -24,11 +24,6 @@ DEG15 = math.radians(15.0)  # rad, SEIKO joint-position margin (seiko-reference-
 
 
 @pytest.fixture(scope="module")
-def robot():
-    return controller.load_robot()
-
-
-@pytest.fixture(scope="module")
 def urdf_joints(robot):
     """{joint name: (type, lower, upper, velocity, effort)} read from the URDF XML directly."""
     root = ET.parse(robot.urdf_path).getroot()
