@@ -67,47 +67,51 @@ class GroundTruth:
     min_base_height: float                # m, lowest base height since reset
 
 
+def _skew(p: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -p[2], p[1]], [p[2], 0.0, -p[0]], [-p[1], p[0], 0.0]])
+
+
 class SensorReader:
-    """Reads :class:`SensorReadings` out of ``MjData`` with precomputed addresses."""
+    """Reads :class:`SensorReadings` out of ``MjData`` with precomputed addresses and maps."""
 
     def __init__(self, sm: SimModel):
         self.sm = sm
-        n = len(sm.joint_names)
         self._pos = np.array([sm.sensor_slice(f"jointpos_{j}").start for j in sm.joint_names])
         self._vel = np.array([sm.sensor_slice(f"jointvel_{j}").start for j in sm.joint_names])
-        assert len(self._pos) == n
         self._quat = sm.sensor_slice("imu_quat")
         self._gyro = sm.sensor_slice("imu_gyro")
-        self._eff = []
+        #: per effector: (name, sensordata indices, matrix mapping them to the reading)
+        self._eff: list[tuple[str, np.ndarray, np.ndarray]] = []
         for name, info in sm.effectors.items():
             fs = sm.sensor_slice(f"{name}_force")
-            ts = sm.sensor_slice(f"{name}_torque") if info.kind == "plane" else None
-            X = info.frame_from_site
-            self._eff.append((name, info.kind, fs, ts, X.rotation.copy(), X.translation.copy()))
+            idx = np.arange(fs.start, fs.stop)
+            if info.kind == "plane":
+                ts = sm.sensor_slice(f"{name}_torque")
+                idx = np.concatenate([idx, np.arange(ts.start, ts.stop)])
+                R, p = info.frame_from_site.rotation, info.frame_from_site.translation
+                A = np.zeros((6, 6))                  # wrench at the site -> wrench at the sole origin
+                A[:3, :3] = R
+                A[3:, 3:] = R
+                A[3:, :3] = _skew(p) @ R
+            else:
+                A = np.eye(3)
+            self._eff.append((name, idx, -A))         # minus: parent-on-child -> environment-on-robot
 
     def wrench(self, sensordata: np.ndarray, name: str) -> np.ndarray:
-        for e in self._eff:
-            if e[0] == name:
-                return self._convert(sensordata, *e[1:])
+        for e_name, idx, A in self._eff:
+            if e_name == name:
+                return A @ sensordata[idx]
         raise KeyError(name)
-
-    @staticmethod
-    def _convert(sd, kind, fs, ts, R, p) -> np.ndarray:
-        f_site = -sd[fs]                  # parent-on-child -> environment-on-robot
-        if kind != "plane":
-            return f_site.copy()
-        tau_site = -sd[ts]
-        f = R @ f_site
-        return np.concatenate([f, R @ tau_site + np.cross(p, f)])
 
     def read(self, d: mujoco.MjData, time: float) -> SensorReadings:
         sd = d.sensordata
+        q = sd[self._quat]
         return SensorReadings(
             time=time,
-            joint_positions=sd[self._pos].copy(),
-            joint_velocities=sd[self._vel].copy(),
-            joint_torques=d.actuator_force[self.sm.actuator_ids].copy(),
-            wrenches={e[0]: self._convert(sd, *e[1:]) for e in self._eff},
-            imu_quaternion=wxyz_to_xyzw(sd[self._quat]),
+            joint_positions=sd[self._pos],
+            joint_velocities=sd[self._vel],
+            joint_torques=d.actuator_force[self.sm.actuator_ids],
+            wrenches={name: A @ sd[idx] for name, idx, A in self._eff},
+            imu_quaternion=np.array([q[1], q[2], q[3], q[0]]),
             imu_angular_velocity=sd[self._gyro].copy(),
         )
