@@ -246,7 +246,7 @@ def _message(err: dict) -> str:
     if kind == "extra_forbidden":
         return "unknown key"
     if kind == "missing":
-        return "required key missing"
+        return "too few values" if err["loc"] and isinstance(err["loc"][-1], int) else "required key missing"
     if kind == "union_tag_not_found":
         return f"missing key 'type' (one of: {', '.join(sorted(_TAGS))})"
     msg = err["msg"].removeprefix("Value error, ")
