@@ -9,6 +9,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
+from controller.geometry import frame_from_normal
 from controller.robot import load_robot
 from sim import Disturbance, ModelError, Payload, Simulation, Wall
 from sim.postures import hold_commands, one_foot_posture
@@ -60,9 +61,16 @@ def ramp_commands(sim, a, b, seconds):
         sim.step()
 
 
+def sole_positions(robot, sim) -> np.ndarray:
+    data = robot.model.createData()
+    pin.framesForwardKinematics(robot.model, data, sim.q_pinocchio())
+    return np.array([data.oMf[robot.frame_ids[e]].translation for e in FEET])
+
+
 def test_standing_20s_stays_up_and_soles_carry_the_weight(robot):
     sim = Simulation(robot)
     p0 = sim.ground_truth().base_position
+    soles0 = sole_positions(robot, sim)
     drift = 0.0
     for _ in range(19):
         sim.step(1.0)
@@ -72,6 +80,9 @@ def test_standing_20s_stays_up_and_soles_carry_the_weight(robot):
     assert sim.time == pytest.approx(20.0)
     assert not gt.fell and gt.min_base_height > 1.0
     assert drift < 0.01                                        # m
+    soles = sole_positions(robot, sim)
+    assert np.max(np.abs(soles[:, :2] - soles0[:, :2])) < 1e-4  # m: no slip
+    assert np.all(soles[:, 2] > -2e-4)                         # m: sinks < 0.2 mm into the floor
     expected = weight_above_sensors(robot)                    # ≈ 854.1 N of 885.6 N total
     assert abs(fz - expected) / expected < 0.01
     assert abs(fz - expected) < 0.5                           # N (measured ≈ 0.001 N)
@@ -151,6 +162,8 @@ def test_hand_pressed_on_a_wall_matches_the_servo_deflection(robot):
     f_world = data.oMf[fid].rotation @ r.wrenches["left_hand"]
     normal_force = f_world @ normal
     assert normal_force > 20.0                                 # N, pushed back along +normal
+    C = frame_from_normal(normal)                              # the controller's world-fixed contact frame
+    assert (C.T @ f_world)[2] == pytest.approx(normal_force)  # positive along its z (out of the wall)
     tangential = f_world - normal_force * normal
     assert np.linalg.norm(tangential) < 0.8 * normal_force     # inside the friction cone (μ = 0.8)
     # independent: servo deflection through the Jacobian
@@ -234,10 +247,12 @@ def test_forward_push_signs_worked_by_hand(robot):
     sim.step(3.0)
     w0 = run_mean(sim, 0.5, feet_stack)
     c0 = sim.ground_truth().com
+    soles0 = sole_positions(robot, sim)
     sim.apply_disturbance(Disturbance(body="torso", force=(F, 0.0, 0.0), duration=10.0))
     sim.step(3.0)
     w1 = run_mean(sim, 0.5, feet_stack)
     gt = sim.ground_truth()
+    assert np.max(np.abs(sole_positions(robot, sim)[:, :2] - soles0[:, :2])) < 1e-4   # m: no slip
     bid, _ = sim.resolve_body("torso")
     h = sim.data.xpos[bid][2]
     assert w1[0] + w1[6] == pytest.approx(-F, rel=0.02)
@@ -323,3 +338,11 @@ def test_deterministic_trajectories(robot):
     tb = _scripted_run(b, robot)
     assert np.array_equal(ta, tb)                              # bitwise
     assert np.array_equal(_scripted_run(a, robot), ta)         # and after a reset
+
+
+def test_finer_timestep_gives_the_same_statics(robot):
+    sim = Simulation(robot, timestep=0.0005)
+    assert sim.substeps == 4 and sim.model.opt.timestep == 0.0005
+    sim.step(2.0)
+    assert sim.time == pytest.approx(2.0)
+    assert run_mean(sim, 0.5, sum_fz) == pytest.approx(weight_above_sensors(robot), rel=0.01)
