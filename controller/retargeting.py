@@ -123,6 +123,7 @@ class RetargetingQP:
         self.qp.settings.max_iter = 1000
         self.qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
         self.initialised = False
+        self.cold_restarts = 0
         self.last_status = None
         self.last_iterations = 0
         self.base_residual = np.zeros(6)
@@ -258,6 +259,16 @@ class RetargetingQP:
         qp.solve()
         self.last_status = qp.results.info.status
         self.last_iterations = int(qp.results.info.iter)
+        if self.last_status != SOLVED:
+            # ProxSuite's infeasibility detection can misfire from a warm start near active
+            # constraints: retry once from scratch (new preconditioner, no initial guess).
+            qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.EQUALITY_CONSTRAINED_INITIAL_GUESS
+            qp.init(self.H, self.g, self.A, self.b, self.C, self.l, self.u, self.l_box, self.u_box)
+            qp.solve()
+            qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+            self.last_status = qp.results.info.status
+            self.last_iterations += int(qp.results.info.iter)
+            self.cold_restarts += 1
         x = qp.results.x
         if self.last_status != SOLVED or not np.all(np.isfinite(x)):
             raise SolverError(f"retargeting QP: {self.last_status.name} after {self.last_iterations} iterations")
