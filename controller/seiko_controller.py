@@ -257,6 +257,13 @@ class SeikoController:
         qp.solve()
         status = qp.results.info.status
         self.last_iterations = int(qp.results.info.iter)
+        if status != SOLVED:     # a warm start can misreport infeasibility: retry once cold
+            qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.EQUALITY_CONSTRAINED_INITIAL_GUESS
+            qp.init(H, g, A, b, C, l, u)
+            qp.solve()
+            qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+            status = qp.results.info.status
+            self.last_iterations += int(qp.results.info.iter)
         x = qp.results.x
         if status != SOLVED or not np.all(np.isfinite(x)):
             self.initialised = False
