@@ -166,6 +166,11 @@ class Scenario(_Model):
     events: list[Event] = []
     _source: str | None = PrivateAttr(None)
 
+    @field_validator("description")
+    @classmethod
+    def _strip(cls, v: str) -> str:
+        return v.strip()
+
     @property
     def source(self) -> str | None:
         """The file this scenario was loaded from, if any."""
