@@ -30,7 +30,7 @@ import pinocchio as pin
 import rerun as rr
 import rerun.blueprint as rrb
 
-from controller.geometry import frame_from_normal, matrix_to_quat_xyzw, rpy_to_matrix
+from controller.geometry import matrix_to_quat_xyzw, rpy_to_matrix
 
 ARROW_SCALE = 1e-3          # m per N for the contact-force arrows in the 3D view
 APPLICATION_ID = "seiko_teleop"
@@ -265,18 +265,17 @@ class Recorder:
                 self.rec.log(target, rr.Asset3D(path=g.meshPath, albedo_factor=color), static=True)
 
     def _log_world_object(self, i: int, obj) -> None:
-        color = [150, 120, 90, 200]
+        """The object's box as the simulator builds it (``sim.world.wall_frame`` for walls)."""
         if obj.type == "wall":
-            n = np.asarray(obj.normal, float)
-            n /= np.linalg.norm(n)
-            R = frame_from_normal(n)                      # z along the normal, toward the robot
-            centre = np.asarray(obj.position, float) - n * obj.thickness / 2
+            from sim.world import wall_frame  # the same geometry as the physics
+
+            R, centre = wall_frame(obj)
             half = [obj.size[0] / 2, obj.size[1] / 2, obj.thickness / 2]
         else:
             R = rpy_to_matrix(obj.rpy)
             centre, half = np.asarray(obj.position, float), np.asarray(obj.size, float) / 2
         self.rec.log(f"world/env/{i}", rr.Boxes3D(half_sizes=[half], centers=[centre],
-                                                   quaternions=[matrix_to_quat_xyzw(R)], colors=[color],
+                                                   quaternions=[matrix_to_quat_xyzw(R)], colors=[[150, 120, 90, 200]],
                                                    fill_mode="solid", labels=[obj.type]), static=True)
 
 
