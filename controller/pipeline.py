@@ -126,7 +126,8 @@ class ControlPipeline:
         ctrl = self.controller
         ctrl.set_contacts(rt.switcher.active_mask(), self._rotations(), q_d)
         lam_d = self._desired_wrenches()
-        target = rt.state.wrench_rates + c.gain_p * (lam_d - self.estimator.filtered) - c.gain_d * self.estimator.rate
+        rates = np.concatenate([rt.desired_wrench_rate(n) for n in robot.effectors])
+        target = rates + c.gain_p * (lam_d - self.estimator.filtered) - c.gain_d * self.estimator.rate
         if self.torque_limits_enabled:
             bound = self.torque_limits.update(self.torque_filter.value, ctrl.torques)
         else:

@@ -99,6 +99,14 @@ class Retargeter:
             return out
         return self.wrench(name)
 
+    def desired_wrench_rate(self, name: str) -> np.ndarray:
+        """Rate (N/s, N·m/s) of :meth:`desired_wrench`: an overridden force is constant."""
+        rate = self.state.wrench_rates[self.slices[name]]
+        if name in self.overrides:
+            rate = rate.copy()
+            rate[: self.overrides[name].size] = 0.0
+        return rate
+
     def effector_pose(self, name: str) -> pin.SE3:
         """Retargeted (desired) world pose of an effector at the current state ``q^d``."""
         if self._kin_tick != self._tick:
@@ -255,7 +263,7 @@ class Retargeter:
         st.velocity[:] = v
         st.wrench_rates[:] = lam_dot
         st.q = pin.integrate(robot.model, st.q, v * dt)
-        st.q[7:] = np.clip(st.q[7:], robot.position_lower, robot.position_upper)
+        st.q[7:] = np.minimum(np.maximum(st.q[7:], robot.position_lower), robot.position_upper)   # clip
         st.wrenches += dt * lam_dot
         self.time += dt
         self._tick += 1
