@@ -12,14 +12,6 @@ from server.scenario import load_scenario, parse_scenario
 
 G = 9.81
 
-# The retargeting QP (controller/retargeting.py) reports spurious PROXQP_PRIMAL_INFEASIBLE when
-# warm-started, and keeps failing every tick once it has failed (the warm start reuses the failed
-# iterates). A fresh solve of the same problem succeeds. Owned by controller/: see the report of the
-# server work. These markers make the fix visible (strict: an unexpected pass fails the suite).
-RETARGETING_WARM_START_BUG = pytest.mark.xfail(
-    strict=True, reason="controller: retargeting QP warm start → spurious primal infeasibility (not server/)")
-
-
 def scenario(events, duration=2.0, **extra):
     return parse_scenario({"name": "test", "duration": duration, "events": events, **extra})
 
@@ -120,12 +112,10 @@ def test_left_hand_reach_saturates_and_keeps_the_balance(left_hand_reach, robot)
     assert m["rejected_commands"] == [] and m["sim_time_s"] == pytest.approx(12.0)
 
 
-@RETARGETING_WARM_START_BUG
 def test_left_hand_reach_without_solver_failures(left_hand_reach):
     assert left_hand_reach[1]["solver_failures"] == 0
 
 
-@RETARGETING_WARM_START_BUG
 def test_foot_lift_lifts_the_foot_and_puts_it_back(robot):
     trace = Trace(("left_foot", "right_foot"))
     m = ScenarioRunner("foot_lift", robot=robot).run(on_tick=trace)
