@@ -29,14 +29,18 @@ def bang_bang_step(x: np.ndarray, v: np.ndarray, target: np.ndarray, vmax: float
     """One step of a per-component time-optimal approach of ``target`` from ``(x, v)``.
 
     Returns the new ``(x, v)``; ``|v| ≤ vmax`` and ``|Δv| ≤ amax·dt`` hold on every component.
+    (Scalar arithmetic per component: on 3-vectors it is about 3× cheaper than numpy calls.)
     """
-    d = target - x
-    # fastest velocity from which the target can still be reached without overshoot
-    v_des = np.sign(d) * np.minimum.reduce([np.full_like(d, vmax), np.sqrt(2.0 * amax * np.abs(d)),
-                                            np.abs(d) / dt])
-    v_new = v + np.clip(v_des - v, -amax * dt, amax * dt)
-    v_new = np.clip(v_new, -vmax, vmax)
-    return x + v_new * dt, v_new
+    dv_max = amax * dt
+    v_new = []
+    for d, vi in zip((target - x).tolist(), v.tolist()):
+        # fastest velocity from which the target can still be reached without overshoot
+        speed = min(vmax, math.sqrt(2.0 * amax * abs(d)), abs(d) / dt)
+        v_des = speed if d > 0.0 else -speed if d < 0.0 else 0.0
+        vi += min(max(v_des - vi, -dv_max), dv_max)
+        v_new.append(min(max(vi, -vmax), vmax))
+    v_out = np.array(v_new)
+    return x + v_out * dt, v_out
 
 
 @dataclass
@@ -72,16 +76,25 @@ class PoseCommandFilter:
         self.goal = None
         self.velocity[:] = 0.0
         self.velocity_expires = -math.inf
+        self._held = None
 
     def hold(self, position: np.ndarray, rotation: np.ndarray) -> None:
-        """Track a frozen pose (enabled contact): the filter follows it, keeping goals cleared."""
-        self.reset(position, rotation)
+        """Track a frozen pose (enabled contact): the filter follows it, keeping goals cleared.
+
+        A no-op when the filter already holds exactly this pose and nothing has touched it since.
+        """
+        key = (np.asarray(position, float).tobytes(), np.asarray(rotation, float).tobytes())
+        if key != self._held:
+            self.reset(position, rotation)
+            self._held = key
 
     def set_goal(self, goal: Goal) -> None:
         self.goal = goal
+        self._held = None
 
     def set_velocity(self, twist: np.ndarray, now: float) -> None:
         """Stream a world twist ``[v, ω]``; it expires ``velocity_timeout`` s after ``now``."""
+        self._held = None
         self.velocity[:] = twist
         self.velocity_expires = now + self.cfg.velocity_timeout
 
@@ -94,6 +107,7 @@ class PoseCommandFilter:
                extra_twist: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Advance one tick around the retargeted pose ``(desired_p, desired_R)``; returns the target."""
         dt, cfg = self.dt, self.cfg
+        self._held = None
         idle = self.goal is None and now >= self.velocity_expires and (extra_twist is None or not extra_twist.any())
         if idle and self.settled and self._within_clamp(desired_p, desired_R):
             return self.out_p, self.out_R      # nothing to do: the target holds its world pose

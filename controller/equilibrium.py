@@ -91,8 +91,7 @@ class EquilibriumModel:
                 np.negative(J_local.T, out=cols)                              # −J_localᵀ
             else:
                 C = contact_rotations[e.name]
-                np.matmul(J_world[:3].T, C, out=cols)
-                np.negative(cols, out=cols)                                   # −J_linᵀ C
+                np.matmul(J_world[:3].T, -C, out=cols)                        # −J_linᵀ C
             if active is not None and not active[i]:
                 continue
             w = wrenches[self.slices[e.name]]
@@ -101,7 +100,7 @@ class EquilibriumModel:
                 f_joint = X @ w                                               # wrench [f; τ] in the frame
             else:
                 phi = C @ w                                                   # world force
-                if not np.any(phi):
+                if not phi.any():
                     continue
                 R = self.placements[e.name].rotation
                 f_joint = X[:, :3] @ (R.T @ phi)                              # force [Rᵀφ; 0] in the frame
