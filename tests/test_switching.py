@@ -315,3 +315,34 @@ def test_push_feet_friction_opposes_the_hand(push, robot):
 def test_push_hand_stays_on_the_wall(push):
     rt, hand, log = push
     np.testing.assert_allclose(rt.effector_pose("left_hand").translation, hand.translation, atol=1e-5)
+
+
+def test_solver_failure_on_the_removal_tick_holds_the_state(robot, monkeypatch):
+    """A failure on the very tick a contact would be removed: the held state must still be the last
+    valid one (q and λ unchanged, so still in equilibrium), not the previous posture with the
+    unloading foot's remaining wrench (up to dt·60 N/s = 0.12 N) dropped."""
+    rt = start(robot)
+    rt.set_contact("right_foot", False)
+    threshold = robot.dt * robot.effectors["right_foot"].force_rate
+    for _ in range(round(9.0 / robot.dt)):
+        assert rt.step().ok
+        if rt.wrench("right_foot")[2] < threshold:
+            break
+    assert rt.phase("right_foot") is Phase.DISABLING and 0.0 < rt.wrench("right_foot")[2] < threshold
+    before = rt.state.copy()
+
+    def fail():
+        raise controller.SolverError("injected failure")
+
+    monkeypatch.setattr(rt.qp, "solve", fail)
+    rep = rt.step()
+    assert not rep.ok
+    np.testing.assert_array_equal(rt.state.q, before.q)
+    np.testing.assert_array_equal(rt.state.wrenches, before.wrenches)
+    res = static_residual(robot, rt.state.q, rt.state.wrenches, {n: s.rotation for n, s in rt.contacts.items()},
+                          rt.switcher.active_mask())
+    assert np.abs(res[:6]).max() < 1e-3          # N, N·m
+    monkeypatch.undo()
+    for _ in range(10):
+        assert rt.step().ok
+    assert rt.phase("right_foot") is Phase.DISABLED
