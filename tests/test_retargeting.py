@@ -69,10 +69,9 @@ def check_tick(robot, rt, report, prev_wrenches):
         if not s.in_contact:
             continue
         out["polytope"] = max(out["polytope"], float(-polytope_rows(robot, rt, name).min()))
-        if name not in report.removed:
-            fd_rate = (st.wrenches[sl] - prev_wrenches[sl]) / robot.dt
-            out["rate"] = max(out["rate"], float((np.abs(fd_rate) - e.rate_limits).max()),
-                              float((np.abs(st.wrench_rates[sl]) - e.rate_limits).max()))
+        fd_rate = (st.wrenches[sl] - prev_wrenches[sl]) / robot.dt
+        out["rate"] = max(out["rate"], float((np.abs(fd_rate) - e.rate_limits).max()),
+                          float((np.abs(st.wrench_rates[sl]) - e.rate_limits).max()))
         # (9h) an enabled contact stays where it was frozen
         frozen, pose = rt.frozen[name], rt.effector_pose(name)
         out["contact_drift"] = max(out["contact_drift"], float(np.linalg.norm(pose.translation - frozen.translation)))
@@ -246,12 +245,22 @@ def assert_same(a, b):
 
 
 @pytest.fixture(scope="module")
-def running(robot):
-    """A retargeting in motion: the left hand moving toward a reachable goal."""
+def running_module(robot):
     rt = start(robot)
-    rt.move("left_hand", position=rt.effector_pose("left_hand").translation + [0.15, 0.0, -0.1], speed=0.1)
+    goal = rt.effector_pose("left_hand").translation + [0.15, 0.0, -0.1]   # reachable, 0.18 m away
+    rt.move("left_hand", position=goal, speed=0.1)
     for _ in range(50):
         assert rt.step().ok
+    return rt, goal
+
+
+@pytest.fixture
+def running(running_module):
+    """A retargeting in motion: the left hand moving at 0.1 m/s toward a reachable goal. The valid
+    command is re-issued for every test, so a bad command wrongly accepted by one test does not
+    leak into the next."""
+    rt, goal = running_module
+    rt.move("left_hand", position=goal, speed=0.1)
     return rt
 
 
