@@ -50,7 +50,7 @@ class KinematicPipeline:
         t0 = time.perf_counter()
         report = self.retargeter.step()
         elapsed = (time.perf_counter() - t0) * 1e3
-        return TickOutput(report, elapsed, self.retargeter.state.q[7:])
+        return TickOutput(report, elapsed, self.retargeter.state.q[7:].copy())
 
     def switch(self, mode: str) -> None:
         """A ``controller`` event: only the current mode exists in this build."""

@@ -64,6 +64,7 @@ class ScenarioRunner:
         self.failure_list: list[dict] = []
         self.events_applied = 0
         self._phases = {n: s.phase for n, s in self.retargeter.contacts.items()}
+        self._timing, self._iterations = np.zeros(0), np.zeros(0, dtype=int)
         self._ran = False
 
     # --- the loop ---------------------------------------------------------------------------
