@@ -32,15 +32,16 @@ def bang_bang_step(x: np.ndarray, v: np.ndarray, target: np.ndarray, vmax: float
     (Scalar arithmetic per component: on 3-vectors it is about 3× cheaper than numpy calls.)
     """
     dv_max = amax * dt
-    v_new = []
-    for d, vi in zip((target - x).tolist(), v.tolist()):
+    x_new, v_new = [], []
+    for xi, ti, vi in zip(x.tolist(), target.tolist(), v.tolist()):
+        d = ti - xi
         # fastest velocity from which the target can still be reached without overshoot
         speed = min(vmax, math.sqrt(2.0 * amax * abs(d)), abs(d) / dt)
         v_des = speed if d > 0.0 else -speed if d < 0.0 else 0.0
-        vi += min(max(v_des - vi, -dv_max), dv_max)
-        v_new.append(min(max(vi, -vmax), vmax))
-    v_out = np.array(v_new)
-    return x + v_out * dt, v_out
+        vi = min(max(vi + min(max(v_des - vi, -dv_max), dv_max), -vmax), vmax)
+        x_new.append(xi + vi * dt)
+        v_new.append(vi)
+    return np.array(x_new), np.array(v_new)
 
 
 @dataclass

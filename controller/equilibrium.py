@@ -56,14 +56,17 @@ class EquilibriumModel:
         self.jacobians_local: dict[str, np.ndarray] = {}
         # External forces on the joints (parent-joint frames), passed to Pinocchio as one persistent
         # StdVec_Force (a Python list is converted on every call). Only the effectors' parent joints
-        # are ever non-zero; ``_joint_force[j]`` is a writable view ``[f; τ]`` of entry j.
+        # are ever non-zero; they are written through writable views ``[f; τ]`` of their entries.
         self._fext = pin.StdVec_Force()
         for _ in range(self.model.njoints):
             self._fext.append(pin.Force.Zero())
-        self._parents = [frame.parentJoint for frame in self.frames]
-        self._joint_force = {j: self._fext[j].vector for j in set(self._parents)}
-        #: dual action matrices ``jXf*`` (6×6): a frame wrench ``[f; τ]`` → the same wrench at the parent joint
-        self._to_parent = [frame.placement.toDualActionMatrix() for frame in self.frames]
+        joint_force = {j: self._fext[j].vector for j in {frame.parentJoint for frame in self.frames}}
+        # per effector, in config order: (name, frame id, is a plane, wrench slice, jXf* (6×6) that moves
+        # a frame wrench [f; τ] to its parent joint, the parent joint's force view, world placement)
+        self._layout = [(e.name, fid, e.kind == "plane", self.slices[e.name], frame.placement.toDualActionMatrix(),
+                         joint_force[frame.parentJoint], self.placements[e.name])
+                        for e, fid, frame in zip(self.effectors, self.frame_ids, self.frames)]
+        self._joint_forces = list(joint_force.values())
         self._rot_term = np.zeros((nv, nv))
 
     def update(self, q: np.ndarray, wrenches: np.ndarray, contact_rotations: dict[str, np.ndarray],
@@ -77,35 +80,29 @@ class EquilibriumModel:
         model, data = self.model, self.data
         pin.computeJointJacobians(model, data, q)
         pin.updateFramePlacements(model, data)
-        for f in self._joint_force.values():
+        for f in self._joint_forces:
             f.fill(0.0)
         rot_terms = []
         dF_dlam = self.d_residual_dlambda
-        for i, (e, fid) in enumerate(zip(self.effectors, self.frame_ids)):
+        for i, (name, fid, plane, sl, X, joint_force, placement) in enumerate(self._layout):
             J_world = pin.getFrameJacobian(model, data, fid, LWA)
-            self.jacobians_world[e.name] = J_world
-            cols = dF_dlam[:, self.slices[e.name]]
-            if e.kind == "plane":
+            self.jacobians_world[name] = J_world
+            if plane:
                 J_local = pin.getFrameJacobian(model, data, fid, LOCAL)
-                self.jacobians_local[e.name] = J_local
-                np.negative(J_local.T, out=cols)                              # −J_localᵀ
+                self.jacobians_local[name] = J_local
+                np.negative(J_local.T, out=dF_dlam[:, sl])                    # −J_localᵀ
             else:
-                C = contact_rotations[e.name]
-                np.matmul(J_world[:3].T, -C, out=cols)                        # −J_linᵀ C
+                C = contact_rotations[name]
+                np.matmul(J_world[:3].T, -C, out=dF_dlam[:, sl])              # −J_linᵀ C
             if active is not None and not active[i]:
                 continue
-            w = wrenches[self.slices[e.name]]
-            X = self._to_parent[i]
-            if e.kind == "plane":
-                f_joint = X @ w                                               # wrench [f; τ] in the frame
+            if plane:
+                joint_force += X @ wrenches[sl]                               # wrench [f; τ] in the frame
             else:
-                phi = C @ w                                                   # world force
-                if not phi.any():
-                    continue
-                R = self.placements[e.name].rotation
-                f_joint = X[:, :3] @ (R.T @ phi)                              # force [Rᵀφ; 0] in the frame
-                rot_terms.append((J_world, phi))
-            self._joint_force[self._parents[i]] += f_joint
+                phi = C @ wrenches[sl]                                        # world force
+                if phi.any():
+                    joint_force += X[:, :3] @ (placement.rotation.T @ phi)    # force [Rᵀφ; 0] in the frame
+                    rot_terms.append((J_world, phi))
         if derivatives:
             self.d_residual_dq[:] = pin.computeStaticTorqueDerivatives(model, data, q, self._fext)
             self.residual[:] = data.tau       # the derivative pass also evaluates g − Σ Jᵀf

@@ -102,6 +102,7 @@ class RetargetingQP:
         self.l_box[:6], self.u_box[:6] = -np.inf, np.inf
         self.l_box[nv:], self.u_box[nv:] = -self.rate_limits, self.rate_limits
         self._neg_velocity_limit = -robot.velocity_limit
+        self._neg_torque_limit = -robot.torque_limit
         # per effector, in config order: (effector, wrench slice, its columns in x, its polytope rows)
         self._layout = [(e, self.slices[e.name], slice(nv + self.slices[e.name].start, nv + self.slices[e.name].stop),
                          self.row_slices[e.name]) for e in self.effectors]
@@ -183,7 +184,7 @@ class RetargetingQP:
         self.base_residual[:] = F[:6]
         # (9j) torque limits at the predicted state
         C[:n] = A_j
-        l[:n] = (-robot.torque_limit - F_j) / dt
+        l[:n] = (self._neg_torque_limit - F_j) / dt
         u[:n] = (robot.torque_limit - F_j) / dt
         # (9d) joint torques after the step: ‖F_j + dt A_j x‖²_W  →  ‖A_j x + F_j/dt‖²_W (rows 6:nv, c[:n])
         c[:n] = F_j
@@ -270,7 +271,7 @@ class RetargetingQP:
             self.last_iterations += int(qp.results.info.iter)
             self.cold_restarts += 1
         x = qp.results.x
-        if self.last_status != SOLVED or not np.all(np.isfinite(x)):
+        if self.last_status != SOLVED or not np.isfinite(x).all():
             raise SolverError(f"retargeting QP: {self.last_status.name} after {self.last_iterations} iterations")
         return x.copy()
 
