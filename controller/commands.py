@@ -35,8 +35,9 @@ def bang_bang_step(x: np.ndarray, v: np.ndarray, target: np.ndarray, vmax: float
     x_new, v_new = [], []
     for xi, ti, vi in zip(x.tolist(), target.tolist(), v.tolist()):
         d = ti - xi
-        # fastest velocity from which the target can still be reached without overshoot
-        speed = min(vmax, math.sqrt(2.0 * amax * abs(d)), abs(d) / dt)
+        # fastest speed from which the discrete braking sequence (−dv_max per tick) still stops on
+        # the target: |d| ≥ dt (s + (s − dv) + …) ⇒ s = dv (√(1/4 + 2|d|/(dv dt)) − 1/2)
+        speed = min(vmax, dv_max * (math.sqrt(0.25 + 2.0 * abs(d) / (dv_max * dt)) - 0.5), abs(d) / dt)
         v_des = speed if d > 0.0 else -speed if d < 0.0 else 0.0
         vi = min(max(vi + min(max(v_des - vi, -dv_max), dv_max), -vmax), vmax)
         x_new.append(xi + vi * dt)

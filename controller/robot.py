@@ -230,7 +230,7 @@ def _match(table: dict, joint: str, key: str, default=None):
 
 def _req(table: dict, key: str, where: str):
     if key not in table:
-        raise RobotConfigError(f"{where}.{key}: missing")
+        raise RobotConfigError(f"{where + '.' if where else ''}{key}: missing")
     return table[key]
 
 
@@ -261,7 +261,7 @@ def robot_from_config(cfg: dict) -> Robot:
         parent = model.frames[model.getFrameId(parent_name)]
         offset = pin.SE3(np.eye(3), np.asarray(extra.get("translation", [0, 0, 0]), float))
         model.addFrame(
-            pin.Frame(extra["name"], parent.parentJoint, model.getFrameId(parent_name),
+            pin.Frame(_req(extra, "name", "model.extra_frames"), parent.parentJoint, model.getFrameId(parent_name),
                       parent.placement * offset, pin.FrameType.OP_FRAME)
         )
 
@@ -273,9 +273,9 @@ def robot_from_config(cfg: dict) -> Robot:
     idx_v = np.array([model.joints[j].idx_v for j in range(2, model.njoints)])
     assert np.all(idx_q == np.arange(7, 7 + n)) and np.all(idx_v == np.arange(6, 6 + n))
 
-    stiffness = np.array([float(_match(jcfg["stiffness"], j, "joints.stiffness")) for j in joint_names])
-    margin = np.array([float(_match(jcfg["position_margin"], j, "joints.position_margin")) for j in joint_names])
-    torque_weight = np.array([float(_match(jcfg["torque_weight"], j, "joints.torque_weight")) for j in joint_names])
+    stiffness = np.array([float(_match(_req(jcfg, "stiffness", "joints"), j, "joints.stiffness")) for j in joint_names])
+    margin = np.array([float(_match(_req(jcfg, "position_margin", "joints"), j, "joints.position_margin")) for j in joint_names])
+    torque_weight = np.array([float(_match(_req(jcfg, "torque_weight", "joints"), j, "joints.torque_weight")) for j in joint_names])
     default = np.array([float(_match(jcfg.get("default_position", {}), j, "", 0.0)) for j in joint_names])
 
     lower = model.lowerPositionLimit[7:] + margin
@@ -302,7 +302,10 @@ def robot_from_config(cfg: dict) -> Robot:
         shape = tuple(float(x) for x in _req(e, "wrench_weight_shape", f"effectors[{name}]"))
         if len(shape) != size:
             raise RobotConfigError(f"effectors[{name}].wrench_weight_shape: needs {size} values")
-        fmin, fmax = (float(x) for x in _req(e, "normal_force", f"effectors[{name}]"))
+        bounds = _req(e, "normal_force", f"effectors[{name}]")
+        if len(bounds) != 2:
+            raise RobotConfigError(f"effectors[{name}].normal_force: needs [min, max] (2 numbers)")
+        fmin, fmax = (float(x) for x in bounds)
         effectors[name] = EffectorConfig(
             name=name, frame=frame, kind=kind, support=bool(e.get("support", kind == "plane")),
             friction=float(_req(e, "friction", f"effectors[{name}]")),
@@ -323,14 +326,25 @@ def robot_from_config(cfg: dict) -> Robot:
         frame_ids[name] = model.getFrameId(frame)
 
     c = _req(cfg, "commands", "")
-    commands = CommandConfig(
-        clamp_radius=tuple(c["clamp_radius"]), cutoff_hz=float(c["cutoff_hz"]),
-        max_velocity=tuple(c["max_velocity"]), max_acceleration=tuple(c["max_acceleration"]),
-        push_force_rate=float(c["push_force_rate"]), push_force_clamp=float(c["push_force_clamp"]),
-        velocity_timeout=float(c["velocity_timeout"]),
-    )
     posture = _req(cfg, "posture", "")
     timing = _req(cfg, "timing", "")
+    commands = CommandConfig(
+        clamp_radius=tuple(_req(c, "clamp_radius", "commands")), cutoff_hz=float(_req(c, "cutoff_hz", "commands")),
+        max_velocity=tuple(_req(c, "max_velocity", "commands")),
+        max_acceleration=tuple(_req(c, "max_acceleration", "commands")),
+        push_force_rate=float(_req(c, "push_force_rate", "commands")),
+        push_force_clamp=float(_req(c, "push_force_clamp", "commands")),
+        velocity_timeout=float(_req(c, "velocity_timeout", "commands")),
+    )
+    scalars = dict(
+        velocity_limit=float(_req(lim, "velocity_ratio", "limits")) * model.velocityLimit[6:].copy(),
+        torque_limit=float(_req(lim, "torque_ratio", "limits")) * effort,
+        posture_weight=float(_req(posture, "weight", "posture")),
+        posture_velocity_weight=float(_req(posture, "velocity_weight", "posture")),
+        posture_clamp=float(_req(posture, "clamp", "posture")),
+        base_weight=float(_req(posture, "base_weight", "posture")),
+        dt=float(_req(timing, "dt", "timing")), startup_ramp=float(_req(timing, "startup_ramp", "timing")),
+    )
 
     q_default = pin.neutral(model)
     q_default[7:] = default
@@ -339,14 +353,10 @@ def robot_from_config(cfg: dict) -> Robot:
     return Robot(
         name=str(cfg.get("name", "robot")), model=model, urdf_path=urdf_path, package_dir=pkg.parent,
         joint_names=joint_names, stiffness=stiffness, position_lower=lower, position_upper=upper,
-        velocity_limit=float(lim["velocity_ratio"]) * model.velocityLimit[6:].copy(),
-        torque_limit=float(lim["torque_ratio"]) * effort, effort_limit=effort,
+        effort_limit=effort,
         controller_torque_ratio=float(lim.get("controller_torque_ratio", 0.75)),
         torque_weight=torque_weight, q_default=q_default, effectors=effectors, frame_ids=frame_ids,
-        commands=commands, control=_controller_config(_req(cfg, "controller", "")), posture_weight=float(posture["weight"]),
-        posture_velocity_weight=float(posture["velocity_weight"]), posture_clamp=float(posture["clamp"]),
-        base_weight=float(posture["base_weight"]), dt=float(timing["dt"]),
-        startup_ramp=float(timing["startup_ramp"]), raw=cfg,
+        commands=commands, control=_controller_config(_req(cfg, "controller", "")), raw=cfg, **scalars,
     )
 
 

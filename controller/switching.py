@@ -49,6 +49,14 @@ class ContactState:
             v.flags.writeable = False
         self._vectors = vectors
 
+    def snapshot(self) -> tuple:
+        """The mutable switching state, for :meth:`restore` after a failed tick."""
+        target = None if self.push_target is None else self.push_target.copy()
+        return (self.phase, self.f_min, self.push_force, target)
+
+    def restore(self, snap: tuple) -> None:
+        self.phase, self.f_min, self.push_force, self.push_target = snap
+
     @property
     def in_contact(self) -> bool:
         """True while the contact is part of the problem (transmits a wrench)."""

@@ -139,6 +139,9 @@ class Retargeter:
         speed = float(check_finite("move.speed", speed))
         if not 0.0 < speed <= vmax[0]:
             raise CommandError("move.speed", f"must be in (0, {vmax[0]}] m/s, got {speed}")
+        angular_speed = float(check_finite("move.angular_speed", angular_speed))
+        if not 0.0 < angular_speed <= vmax[1]:
+            raise CommandError("move.angular_speed", f"must be in (0, {vmax[1]}] rad/s, got {angular_speed}")
         f = self.filters[effector]
         goal_p = f.goal.position if f.goal is not None else None
         goal_R = f.goal.rotation if f.goal is not None else None
@@ -151,7 +154,7 @@ class Retargeter:
             if np.linalg.norm(quat) < 1e-6:
                 raise CommandError("move.orientation", "a quaternion of zero norm")
             goal_R = quat_xyzw_to_matrix(quat)
-        f.set_goal(Goal(goal_p, goal_R, speed, min(angular_speed, vmax[1])))
+        f.set_goal(Goal(goal_p, goal_R, speed, angular_speed))
 
     def set_velocity(self, effector: str, linear, angular=(0.0, 0.0, 0.0)) -> None:
         """Stream a world twist (m/s, rad/s) for a free effector; it expires unless renewed."""
@@ -223,13 +226,12 @@ class Retargeter:
     def step(self, admittance: dict[str, np.ndarray] | None = None) -> StepReport:
         """One retargeting tick (dt). ``admittance[name]`` is a world twist added for free effectors."""
         robot, dt, st = self.robot, self.dt, self.state
+        saved = {n: c.snapshot() for n, c in self.contacts.items()}
+        wrenches_before = st.wrenches.copy()
         removed = self.switcher.update({n: self.wrench(n) for n in robot.effectors},
                                        robot.commands.push_force_rate, robot.commands.push_force_clamp)
         for name in removed:
             st.wrenches[self.slices[name]] = 0.0
-            self.overrides.pop(name, None)
-            pose = self.effector_pose(name)
-            self.filters[name].reset(pose.translation, pose.rotation)
         self.qp.eq.update(st.q, st.wrenches, {n: s.rotation for n, s in self.contacts.items()},
                           self.switcher.active_mask())
         for name, f in self.filters.items():
@@ -245,12 +247,16 @@ class Retargeter:
             self.qp.build(st, self.contacts, self.frozen, self.targets, self.q_ref, kinematics_done=True)
             x = self.qp.solve()
         except SolverError as err:
+            # a failed tick changes nothing: undo this tick's switching bookkeeping too
+            for name, snap in saved.items():
+                self.contacts[name].restore(snap)
+            st.wrenches[:] = wrenches_before
             self.faults += 1
             self.qp.initialised = False        # cold start next tick
             st.velocity[:] = 0.0
             st.wrench_rates[:] = 0.0
             self.time += dt
-            self.last_report = StepReport(False, "solver_failure", self.qp.last_iterations, removed, str(err))
+            self.last_report = StepReport(False, "solver_failure", self.qp.last_iterations, [], str(err))
             return self.last_report
         self.ramp = min(1.0, self.ramp + dt / robot.startup_ramp) if robot.startup_ramp > 0 else 1.0
         x *= self.ramp
@@ -267,6 +273,10 @@ class Retargeter:
         st.wrenches += dt * lam_dot
         self.time += dt
         self._tick += 1
+        for name in removed:       # the removed effector is free again: its command starts where it is
+            self.overrides.pop(name, None)
+            pose = self.effector_pose(name)
+            self.filters[name].reset(pose.translation, pose.rotation)
         self.last_report = StepReport(True, "solved", self.qp.last_iterations, removed)
         return self.last_report
 
