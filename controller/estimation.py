@@ -128,7 +128,7 @@ class WrenchEstimator:
         self.rate[:] = self._rate_lp.update((self.read - self._previous) / self.dt)
         self._previous[:] = self.read
         a = self.alpha
-        for i, (name, sl) in enumerate(self.slices.items()):
+        for i, sl in enumerate(self.slices.values()):
             if blend and in_contact[i] and self._filter_ready[i]:
                 self.filtered[sl] = a * (self.filtered[sl] + predicted_change[sl]) + (1.0 - a) * self.read[sl]
             else:

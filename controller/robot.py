@@ -273,9 +273,13 @@ def robot_from_config(cfg: dict) -> Robot:
     idx_v = np.array([model.joints[j].idx_v for j in range(2, model.njoints)])
     assert np.all(idx_q == np.arange(7, 7 + n)) and np.all(idx_v == np.arange(6, 6 + n))
 
-    stiffness = np.array([float(_match(_req(jcfg, "stiffness", "joints"), j, "joints.stiffness")) for j in joint_names])
-    margin = np.array([float(_match(_req(jcfg, "position_margin", "joints"), j, "joints.position_margin")) for j in joint_names])
-    torque_weight = np.array([float(_match(_req(jcfg, "torque_weight", "joints"), j, "joints.torque_weight")) for j in joint_names])
+    def per_joint(key: str) -> np.ndarray:
+        table = _req(jcfg, key, "joints")
+        return np.array([float(_match(table, j, f"joints.{key}")) for j in joint_names])
+
+    stiffness = per_joint("stiffness")
+    margin = per_joint("position_margin")
+    torque_weight = per_joint("torque_weight")
     default = np.array([float(_match(jcfg.get("default_position", {}), j, "", 0.0)) for j in joint_names])
 
     lower = model.lowerPositionLimit[7:] + margin
