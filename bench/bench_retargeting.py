@@ -121,13 +121,15 @@ def main() -> None:
     robot = load_robot("talos")
     result = {"robot": robot.name, "joints": robot.n, "nv": robot.nv, "ticks": args.ticks,
               "warmup_s": args.warmup, "cpu": cpu_model(), "cores": os.cpu_count(),
-              "python": platform.python_version(), "cases": {}}
+              "python": platform.python_version(), "load_average_1min_before": round(os.getloadavg()[0], 2),
+              "cases": {}}
     for case in args.cases:
         plain = run_case(robot, case, args.ticks, args.warmup, breakdown=False)
         timed = run_case(robot, case, args.ticks, args.warmup, breakdown=True)
         plain["breakdown_ms"] = timed["breakdown_ms"]
         plain["step_ms_instrumented"] = timed["step_ms"]
         result["cases"][case] = plain
+    result["load_average_1min_after"] = round(os.getloadavg()[0], 2)   # other processes inflate p99/max
     print(json.dumps(result, indent=2))
 
 
