@@ -108,6 +108,17 @@ class WrenchEstimator:
         self.rate[:] = 0.0
         self._filter_ready[:] = False
 
+    def update_read(self, m: Measurements, rotations: dict[str, np.ndarray]) -> np.ndarray:
+        """Only express the measured wrenches in the contact frames (``self.read``, m,); no filtering."""
+        self.kinematics.update(m)
+        for name, e in self.robot.effectors.items():
+            w = np.asarray(m.wrenches[name], float)
+            sl = self.slices[name]
+            if e.kind == "point":   # hand frame → world → contact frame
+                w = rotations[name].T @ (self.kinematics.rotation(name) @ w)
+            self.read[sl] = w
+        return self.read
+
     def update(self, m: Measurements, rotations: dict[str, np.ndarray], predicted_change: np.ndarray,
                in_contact: np.ndarray, blend: bool) -> None:
         """Read the sensors, differentiate, and run the complementary filter.
@@ -116,13 +127,7 @@ class WrenchEstimator:
         controller's ``Δλ_flex = dt·λ̇_flex`` of the previous tick (m,). ``blend=False`` (no
         integrating controller) makes the filter pass the measurement through.
         """
-        self.kinematics.update(m)
-        for name, e in self.robot.effectors.items():
-            w = np.asarray(m.wrenches[name], float)
-            sl = self.slices[name]
-            if e.kind == "point":   # hand frame → world → contact frame
-                w = rotations[name].T @ (self.kinematics.rotation(name) @ w)
-            self.read[sl] = w
+        self.update_read(m, rotations)
         if self._previous is None:
             self._previous = self.read.copy()
         self.rate[:] = self._rate_lp.update((self.read - self._previous) / self.dt)

@@ -52,6 +52,8 @@ class ControlPipeline:
         self.command = robot.q_default[7:].copy()
         self.controller_faults = 0
         self.torque_limits_enabled = True
+        self._zero_wrench = np.zeros(robot.wrench_size)
+        self._closed = False
         self.mode = "kinematic"
         self.set_mode(mode)
 
@@ -91,21 +93,38 @@ class ControlPipeline:
 
     # --- one tick ---------------------------------------------------------------------------
     def tick(self, measurements: Measurements | None) -> tuple[np.ndarray, TickReport]:
-        """One control period. ``measurements`` may be None in kinematic mode. Returns θcmd (n,)."""
+        """One control period. ``measurements`` may be None in kinematic mode. Returns θcmd (n,).
+
+        The three stages are also callable one by one (a runtime times them):
+        :meth:`estimate`, :meth:`retarget`, :meth:`control`.
+        """
+        admittance = self.estimate(measurements)
+        report = self.retarget(admittance)
+        return self.control(report)
+
+    def estimate(self, measurements: Measurements | None) -> dict[str, np.ndarray] | None:
+        """Stage 1: sensor processing; returns the free-effector admittance twists (seiko mode)."""
         robot, rt = self.robot, self.retargeter
-        admittance = None
-        closed = self.mode in ("seiko", "admittance") and measurements is not None
-        if closed:
-            predicted = robot.dt * self.controller.wrench_rates if self.mode == "seiko" else np.zeros(robot.wrench_size)
-            self.estimator.update(measurements, self._rotations(), predicted, rt.switcher.active_mask(),
-                                  blend=self.mode == "seiko")
-            self.torque_filter.update(measurements.joint_torques)
-            if self.mode == "seiko":
-                admittance = self._free_effector_admittance()
-        report = rt.step(admittance)
+        self._closed = self.mode in ("seiko", "admittance") and measurements is not None
+        if measurements is None:
+            return None
+        predicted = robot.dt * self.controller.wrench_rates if self.mode == "seiko" else self._zero_wrench
+        # measured wrenches are processed in every mode (they are recorded); only seiko blends them
+        self.estimator.update(measurements, self._rotations(), predicted, rt.switcher.active_mask(),
+                              blend=self.mode == "seiko")
+        self.torque_filter.update(measurements.joint_torques)
+        return self._free_effector_admittance() if self.mode == "seiko" else None
+
+    def retarget(self, admittance: dict[str, np.ndarray] | None = None) -> StepReport:
+        """Stage 2: SEIKO Retargeting (never raises; see :class:`Retargeter`)."""
+        return self.retargeter.step(admittance)
+
+    def control(self, report: StepReport) -> tuple[np.ndarray, TickReport]:
+        """Stage 3: the selected controller turns the desired state into joint commands θcmd (n,)."""
+        robot, rt = self.robot, self.retargeter
         ok, status, error = True, self.mode, None
         q_d = rt.state.q
-        if self.mode in ("kinematic", "open_loop") or not closed:
+        if self.mode in ("kinematic", "open_loop") or not self._closed:
             self.command = q_d[7:].copy()
         elif self.mode == "seiko":
             try:

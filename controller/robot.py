@@ -352,7 +352,7 @@ def robot_from_config(cfg: dict) -> Robot:
 
     q_default = pin.neutral(model)
     q_default[7:] = default
-    q_default = _place_on_floor(model, q_default, [frame_ids[e.name] for e in effectors.values() if e.support])
+    q_default = place_on_floor(model, q_default, [frame_ids[e.name] for e in effectors.values() if e.support])
 
     return Robot(
         name=str(cfg.get("name", "robot")), model=model, urdf_path=urdf_path, package_dir=pkg.parent,
@@ -364,7 +364,7 @@ def robot_from_config(cfg: dict) -> Robot:
     )
 
 
-def _place_on_floor(model: pin.Model, q: np.ndarray, support_frames: list[int]) -> np.ndarray:
+def place_on_floor(model: pin.Model, q: np.ndarray, support_frames: list[int]) -> np.ndarray:
     """Shift the base so the support frames sit on z = 0, centred on the world origin in x, y."""
     data = model.createData()
     pin.framesForwardKinematics(model, data, q)

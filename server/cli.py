@@ -40,6 +40,8 @@ def _add_scenario(sub: argparse._SubParsersAction) -> None:
     run.add_argument("--record", metavar="OUT.rrd", type=Path, help="write a Rerun recording")
     run.add_argument("--metrics", metavar="OUT.json", type=Path, help="write the metrics as JSON")
     run.add_argument("--duration", metavar="S", type=float, help="simulated seconds (default: the scenario's)")
+    run.add_argument("--window", metavar="S", type=float, default=2.0,
+                     help="force-tracking metrics over the last S seconds (default 2)")
     run.add_argument("--no-meshes", action="store_true", help="leave the robot meshes out of the recording")
     run.set_defaults(func=cmd_scenario_run)
     lst = verbs.add_parser("list", help="list the shipped scenarios")
@@ -62,6 +64,9 @@ def cmd_scenario_run(args) -> int:
                                 meshes=not args.no_meshes)
     except ControllerNotAvailable as exc:
         raise UsageError(str(exc)) from None
+    if not (args.window > 0 and args.window < float("inf")):
+        raise UsageError(f"--window: must be a finite number > 0 s, got {args.window}")
+    runner.window = args.window
     metrics = runner.run(duration=args.duration)
     if args.metrics is not None:
         args.metrics.parent.mkdir(parents=True, exist_ok=True)
@@ -82,9 +87,19 @@ def summary(m: dict) -> str:
              f"retargeting: median {t['median']:.3f} ms, p99 {t['p99']:.3f} ms, max {t['max']:.2f} ms",
              f"solver failures: {m['solver_failures']}, rejected commands: {len(m['rejected_commands'])}, "
              f"fell: {m['fell']}"]
+    if m.get("fall_time_s") is not None:
+        lines[-1] += f" at {m['fall_time_s']:.3f} s"
+    if "controller" in m["timing_ms"] and m["controller"] != "kinematic":
+        c, k = m["timing_ms"]["controller"], m["timing_ms"]["tick"]
+        lines.append(f"controller: median {c['median']:.3f} ms, p99 {c['p99']:.3f} ms; "
+                     f"tick median {k['median']:.3f} ms, p99 {k['p99']:.3f} ms")
     for name, c in m["contacts"].items():
         f = ", ".join(f"{x:8.2f}" for x in c["final_desired_force"])
-        lines.append(f"  {name:<11} {c['phase']:<9} force [{f}] N")
+        line = f"  {name:<11} {c['phase']:<9} force [{f}] N"
+        if "final_measured_force" in c:
+            fm = ", ".join(f"{x:8.2f}" for x in c["final_measured_force"])
+            line += f", measured [{fm}] N, normal RMS error {c['normal_force_error_rms']:.2f} N"
+        lines.append(line)
     for r in m["rejected_commands"]:
         lines.append(f"  rejected at {r['time']:.3f} s, events[{r['event']}]: {r['message']}")
     lines += [f"  note: {n}" for n in m["notes"]]

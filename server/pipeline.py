@@ -4,11 +4,11 @@ A tick of :class:`server.runner.ScenarioRunner` is
 
 1. :class:`CommandDispatcher` — the scenario's events due now → the operator API of
    :class:`controller.Retargeter` (``move``, ``set_contact``, ``push``…);
-2. a *pipeline* — retargeting → (controller) → joint commands. :class:`KinematicPipeline` is the
-   retargeting alone: its joint command is the desired posture. The SEIKO controller and the
-   admittance baseline become other pipelines registered in :data:`PIPELINES`;
-3. a *plant* — what executes the joint commands. :class:`KinematicPlant` has no physics (the robot
-   is the desired state); a ``sim.Simulation`` wrapper becomes another plant.
+2. a *pipeline* — estimation → retargeting → controller → joint commands: :class:`Pipeline`, the
+   timed stages of :class:`controller.pipeline.ControlPipeline` (modes kinematic, open_loop,
+   admittance, seiko);
+3. a *plant* — what executes the joint commands: :class:`KinematicPlant` has no physics (the robot
+   is the desired state); :class:`SimPlant` is the MuJoCo robot.
 
 Times are simulated seconds; the retargeting time is wall-clock milliseconds (``time.perf_counter``).
 """
@@ -21,60 +21,78 @@ from dataclasses import dataclass
 import numpy as np
 
 from controller import CommandError, Retargeter, Robot, StepReport
+from controller.pipeline import MODES, ControlPipeline
 
 
 class ControllerNotAvailable(ValueError):
-    """The requested controller mode is not part of this build."""
+    """The requested controller mode cannot run with this plant (e.g. a controller without physics)."""
 
 
 @dataclass
 class TickOutput:
     """What a pipeline hands to the plant for one tick."""
 
-    report: StepReport
-    retargeting_ms: float       # wall time of ``Retargeter.step`` (ms)
+    report: StepReport          # retargeting
+    retargeting_ms: float       # wall time of the retargeting stage (ms)
     q_command: np.ndarray       # (n,) joint position command, rad, Pinocchio joint order
+    controller_ms: float = 0.0  # wall time of estimation + controller stages (ms)
+    tick_ms: float = 0.0        # wall time of the whole control tick (ms)
+    controller_ok: bool = True
+    controller_status: str = "kinematic"
+    controller_error: str | None = None
 
 
-class KinematicPipeline:
-    """Commands → retargeting; no controller. The desired state is the robot's state."""
+class Pipeline:
+    """The control tick of :class:`controller.pipeline.ControlPipeline`, timed stage by stage.
 
-    mode = "kinematic"
+    The same object runs in the lockstep runner and in the live control node: estimation →
+    retargeting → controller, ``step(measurement) → TickOutput``.
+    """
 
-    def __init__(self, robot: Robot):
+    def __init__(self, robot: Robot, mode: str, physics: bool):
+        if mode not in MODES:
+            raise ControllerNotAvailable(f"controller: unknown mode {mode!r}; one of {', '.join(MODES)}")
+        if mode != "kinematic" and not physics:
+            raise ControllerNotAvailable(f"controller: {mode!r} needs a robot (physics); use --controller kinematic")
         self.robot = robot
-        self.retargeter = Retargeter(robot)
+        self.physics = physics
+        self.control = ControlPipeline(robot, mode)
+        self.retargeter = self.control.retargeter
+
+    @property
+    def mode(self) -> str:
+        return self.control.mode
+
+    def reset(self, q: np.ndarray, contacts: list[str], normals: dict | None = None) -> None:
+        self.control.reset(q, contacts, normals)
 
     def step(self, measurement=None) -> TickOutput:
-        """One retargeting tick (``robot.dt``); ``measurement`` is unused without physics."""
+        """One control tick (``robot.dt``)."""
+        c = self.control
         t0 = time.perf_counter()
-        report = self.retargeter.step()
-        elapsed = (time.perf_counter() - t0) * 1e3
-        return TickOutput(report, elapsed, self.retargeter.state.q[7:].copy())
+        admittance = c.estimate(measurement)
+        t1 = time.perf_counter()
+        report = c.retarget(admittance)
+        t2 = time.perf_counter()
+        q_command, tick = c.control(report)
+        t3 = time.perf_counter()
+        return TickOutput(report, (t2 - t1) * 1e3, q_command, ((t1 - t0) + (t3 - t2)) * 1e3, (t3 - t0) * 1e3,
+                          tick.controller_ok, tick.controller_status, tick.controller_error)
 
     def switch(self, mode: str) -> None:
-        """A ``controller`` event: only the current mode exists in this build."""
-        if mode != self.mode:
-            raise CommandError("controller.mode", f"controller {mode!r} is not available in the "
-                               f"kinematic-only build (available: {', '.join(PIPELINES)})")
-
-
-PIPELINES: dict[str, type] = {"kinematic": KinematicPipeline}
-
-
-def make_pipeline(mode: str, robot: Robot):
-    """The pipeline of controller ``mode``; :class:`ControllerNotAvailable` for modes not built yet."""
-    if mode not in PIPELINES:
-        raise ControllerNotAvailable(
-            f"controller: {mode!r} is not available in the kinematic-only build (available: "
-            f"{', '.join(PIPELINES)}); run with --controller kinematic")
-    return PIPELINES[mode](robot)
+        """A ``controller`` event: switch mode; the new one starts from the current desired state."""
+        if mode != "kinematic" and not self.physics:
+            raise CommandError("controller.mode", f"{mode!r} needs physics; this run is kinematic")
+        if mode == "kinematic" and self.physics:
+            raise CommandError("controller.mode", "'kinematic' is only for runs without physics")
+        self.control.set_mode(mode)
 
 
 class KinematicPlant:
     """No physics: joint commands are not executed anywhere, the robot is the desired state."""
 
     measurement = None          # what a simulator would hand the next pipeline step
+    physics = False
 
     def step(self, output: TickOutput) -> None:
         """Execute one tick of joint commands (nothing to do without physics)."""
@@ -85,6 +103,36 @@ class KinematicPlant:
     def disturb(self, disturbance, t: float) -> str | None:
         """Apply an external wrench; returns a note when it is ignored (here: always)."""
         return f"disturbance on {disturbance.body!r} ignored: no physics in kinematic mode"
+
+
+class SimPlant:
+    """The MuJoCo robot (:class:`sim.Simulation`): joint commands in, sensor readings out."""
+
+    physics = True
+
+    def __init__(self, robot: Robot, scenario):
+        from sim import Simulation  # MuJoCo is needed only with physics
+        self.sim = Simulation(robot, scenario.world, scenario.model_error)
+        self.measurement = None
+
+    def reset(self, q: np.ndarray) -> None:
+        self.sim.reset(q)
+        self.measurement = self.sim.read_sensors()
+
+    def step(self, output: TickOutput) -> None:
+        self.sim.set_joint_commands(output.q_command)
+        self.sim.step()
+        self.measurement = self.sim.read_sensors()
+
+    def fell(self) -> bool:
+        return self.sim.ground_truth().fell
+
+    def disturb(self, disturbance, t: float) -> str | None:
+        try:
+            self.sim.apply_disturbance(disturbance)
+        except ValueError as err:
+            raise CommandError("disturbance.body", str(err)) from None
+        return None
 
 
 @dataclass

@@ -8,7 +8,11 @@ this border. Entity paths (``<e>`` an effector name, ``<source>`` ``desired`` no
 - ``contacts/<e>/torque/<source>`` Scalars ``[τx, τy, τz]`` N·m, sole frame (plane contacts)
 - ``contacts/<e>/enabled`` Scalars ``[0 | 1]`` (1 while the contact is in the problem)
 - ``effectors/<e>/position/target`` and ``…/desired`` Scalars ``[x, y, z]`` m, world
-- ``robot/base/position`` Scalars ``[x, y, z]`` m, world; ``timing/retargeting_ms`` Scalars ms
+- ``robot/base/position`` Scalars ``[x, y, z]`` m, world (ground truth with physics, else desired);
+  ``timing/retargeting_ms``, ``timing/controller_ms``, ``timing/tick_ms`` Scalars ms
+- with physics: ``contacts/<e>/force/measured``, ``contacts/<e>/torque/measured`` (same frames and
+  signs as desired), ``contacts/<foot>/cop/desired|measured`` ``[x, y]`` m in the sole frame,
+  ``joints/torque_ratio`` ``|τ_measured| / τ_URDF`` per joint
 - ``world/robot/<geometry>`` Asset3D (static) moved by Transform3D at ``frame_rate`` Hz;
   ``world/effectors/<e>/target`` Points3D; ``world/contacts/<e>/force`` Arrows3D (``ARROW_SCALE`` m/N);
   ``world/env/<i>`` Boxes3D of the environment objects
@@ -30,6 +34,7 @@ import pinocchio as pin
 import rerun as rr
 import rerun.blueprint as rrb
 
+from controller.contacts import center_of_pressure
 from controller.geometry import matrix_to_quat_xyzw, rpy_to_matrix
 
 ARROW_SCALE = 1e-3          # m per N for the contact-force arrows in the 3D view
@@ -93,7 +98,7 @@ class Recorder:
 
     def __init__(self, path: str | Path, robot, *, scenario_yaml: str | None = None, world=(),
                  frame_rate: float = 25.0, chunk: int = 2048, meshes: bool = True,
-                 recording_name: str | None = None):
+                 recording_name: str | None = None, measured: bool = False):
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.robot, self.chunk = robot, chunk
@@ -123,6 +128,19 @@ class Recorder:
             layout[effector_position_path(name, "desired")] = 3
         layout["robot/base/position"] = 3
         self._slots = self.add_table("state", layout).slices
+        self.measured = measured
+        if measured:
+            mlayout: dict[str, int] = {}
+            for name, cfg in robot.effectors.items():
+                mlayout[contact_force_path(name, "measured")] = 3
+                if cfg.kind == "plane":
+                    mlayout[contact_torque_path(name, "measured")] = 3
+                    mlayout[f"contacts/{name}/cop/desired"] = 2
+                    mlayout[f"contacts/{name}/cop/measured"] = 2
+            mlayout["joints/torque_ratio"] = robot.n
+            mlayout["timing/controller_ms"] = 1
+            mlayout["timing/tick_ms"] = 1
+            self._mslots = self.add_table("measured", mlayout).slices
         for name in robot.effectors:
             self.rec.log(f"world/effectors/{name}/target", rr.Points3D.from_fields(radii=0.02), static=True)
             self.rec.log(f"world/contacts/{name}/force", rr.Arrows3D.from_fields(radii=0.008), static=True)
@@ -210,7 +228,24 @@ class Recorder:
         self.close()
 
     # --- what a tick of the stack produces -------------------------------------------------
-    def log_retargeter(self, t: float, retargeter, retargeting_ms: float | None = None) -> None:
+    def log_measured(self, t: float, retargeter, measured_wrenches: dict[str, np.ndarray],
+                     joint_torques: np.ndarray, controller_ms: float, tick_ms: float) -> None:
+        """Buffer the measured side at ``t`` s: wrenches in the contact frames (as the desired
+        ones), CoPs, torque ratios and the controller timings. Call after :meth:`log_retargeter`."""
+        row, slots = self.row("measured", t), self._mslots
+        for name, cfg in self.robot.effectors.items():
+            w = measured_wrenches[name]
+            row[slots[contact_force_path(name, "measured")]] = w[:3]
+            if cfg.kind == "plane":
+                row[slots[contact_torque_path(name, "measured")]] = w[3:6]
+                row[slots[f"contacts/{name}/cop/desired"]] = center_of_pressure(retargeter.desired_wrench(name))
+                row[slots[f"contacts/{name}/cop/measured"]] = center_of_pressure(w)
+        row[slots["joints/torque_ratio"]] = np.abs(joint_torques) / self.robot.effort_limit
+        row[slots["timing/controller_ms"]] = controller_ms
+        row[slots["timing/tick_ms"]] = tick_ms
+
+    def log_retargeter(self, t: float, retargeter, retargeting_ms: float | None = None,
+                       base_position: np.ndarray | None = None, q_display: np.ndarray | None = None) -> None:
         """Buffer the retargeting's desired state at ``t`` s: contact wrenches (override applied),
         contact enabled flags, effector targets and desired positions, base position, timing; and
         the 3D view when a frame is due."""
@@ -223,17 +258,18 @@ class Recorder:
             row[slots[f"contacts/{name}/enabled"]] = 1.0 if retargeter.contacts[name].in_contact else 0.0
             row[slots[effector_position_path(name, "target")]] = retargeter.target_pose(name).translation
             row[slots[effector_position_path(name, "desired")]] = retargeter.effector_pose(name).translation
-        row[slots["robot/base/position"]] = retargeter.state.q[:3]
+        row[slots["robot/base/position"]] = retargeter.state.q[:3] if base_position is None else base_position
         if retargeting_ms is not None:
             self.scalars("timing/retargeting_ms", t, retargeting_ms)
         if t >= self._next_frame - 1e-9:
             self._next_frame = t + self.frame_period
-            self._frame(t, retargeter)
+            self._frame(t, retargeter, retargeter.state.q if q_display is None else q_display)
 
-    def _frame(self, t: float, retargeter) -> None:
+    def _frame(self, t: float, retargeter, q: np.ndarray) -> None:
+        """The 3D view: the robot at ``q`` (the simulated one with physics), targets, desired forces."""
         if self._geoms is not None:
             model, data, gmodel, gdata = self._geoms
-            pin.forwardKinematics(model, data, retargeter.state.q)
+            pin.forwardKinematics(model, data, q)
             pin.updateGeometryPlacements(model, data, gmodel, gdata)
             for g, M in zip(gmodel.geometryObjects, gdata.oMg):
                 self._put(f"world/robot/{g.name}", "transform", t,
@@ -293,6 +329,8 @@ def default_blueprint(effectors: list[str]) -> rrb.Blueprint:
     details = rrb.Tabs(
         rrb.TimeSeriesView(origin="/contacts", contents="/contacts/*/torque/**", name="torques (N·m)"),
         rrb.TimeSeriesView(origin="/contacts", contents="/contacts/*/enabled", name="enabled"),
+        rrb.TimeSeriesView(origin="/contacts", contents="/contacts/*/cop/**", name="CoP (m)"),
+        rrb.TimeSeriesView(origin="/joints", name="torque ratio"),
         rrb.TimeSeriesView(origin="/effectors", name="effector positions (m)"),
         rrb.TimeSeriesView(origin="/robot/base", name="base (m)"),
         rrb.TimeSeriesView(origin="/timing", name="timing (ms)"),
@@ -306,7 +344,7 @@ def default_blueprint(effectors: list[str]) -> rrb.Blueprint:
     )
 
 
-SCALAR_CONTENTS = ("/contacts/**", "/effectors/**", "/robot/**", "/timing/**")
+SCALAR_CONTENTS = ("/contacts/**", "/effectors/**", "/robot/**", "/timing/**", "/joints/**")
 
 
 class RecordingReader:

@@ -18,7 +18,9 @@ from pathlib import Path
 import numpy as np
 
 from controller import CommandError, Robot, load_robot
-from server.pipeline import CommandDispatcher, KinematicPlant, describe, make_pipeline
+from controller.estimation import WrenchEstimator
+from controller.robot import place_on_floor
+from server.pipeline import CommandDispatcher, KinematicPlant, Pipeline, SimPlant, describe
 from server.scenario import RobotInfo, Scenario, ScenarioError, check_scenario, load_scenario
 
 MAX_LISTED = 20       # failures listed individually in the metrics (the count is always complete)
@@ -42,12 +44,16 @@ class ScenarioRunner:
             if errors:
                 raise ScenarioError(errors, self.scenario.source)
         self.mode = controller or self.scenario.controller
-        self.pipeline = make_pipeline(self.mode, self.robot)
+        self.physics = self.mode != "kinematic"
+        self.pipeline = Pipeline(self.robot, self.mode, self.physics)
         self.retargeter = self.pipeline.retargeter
         init = self.scenario.initial
-        self.retargeter.reset(self.robot.q_default, list(init.contacts),
-                              {k: np.asarray(v, float) for k, v in init.normals.items()})
-        self.plant = KinematicPlant()
+        self.q_initial = initial_posture(self.robot, self.scenario)
+        self.plant = SimPlant(self.robot, self.scenario) if self.physics else KinematicPlant()
+        if self.physics:
+            self.plant.reset(self.q_initial)
+        self.pipeline.reset(self.q_initial, list(init.contacts),
+                            {k: np.asarray(v, float) for k, v in init.normals.items()})
         self.commands = CommandDispatcher(self.scenario, self.retargeter, self.pipeline, self.plant)
         self.record_path = Path(record_path) if record_path is not None else None
         self.meshes = meshes
@@ -65,6 +71,9 @@ class ScenarioRunner:
         self.events_applied = 0
         self._phases = {n: s.phase for n, s in self.retargeter.contacts.items()}
         self._timing, self._iterations = np.zeros(0), np.zeros(0, dtype=int)
+        self.window = 2.0                # s, window of the force-tracking metrics
+        self._meter = WrenchEstimator(self.robot)   # measured wrenches in the contact frames, for the logs
+        self.controller_faults = 0
         self._ran = False
 
     # --- the loop ---------------------------------------------------------------------------
@@ -81,12 +90,18 @@ class ScenarioRunner:
         n = int(round(duration / dt))
         self._timing = np.empty(n)
         self._iterations = np.empty(n, dtype=int)
+        self._controller_ms = np.zeros(n)
+        self._tick_ms = np.zeros(n)
+        m = self.robot.wrench_size
+        self.desired_log = np.zeros((n, m))      # desired wrenches (contact frames) after each tick
+        self.measured_log = np.zeros((n, m))     # measured wrenches, same frames (physics only)
+        self.base_height = np.zeros(n)           # m, true base height (physics) or desired
         self._note_static()
         if self.record_path is not None:
             from server.recording import Recorder  # Rerun is only needed when recording
             self.recorder = Recorder(self.record_path, self.robot, scenario_yaml=self.scenario.to_yaml(),
                                      world=self.scenario.world, meshes=self.meshes,
-                                     recording_name=self.scenario.name)
+                                     recording_name=self.scenario.name, measured=self.physics)
             self.recorder.log_retargeter(0.0, self.retargeter)
         wall0 = time.perf_counter()
         try:
@@ -110,6 +125,21 @@ class ScenarioRunner:
         self.tick, self.time = k + 1, (k + 1) * dt
         self.last_output, self.last_report = out, out.report
         self._timing[k], self._iterations[k] = out.retargeting_ms, out.report.iterations
+        self._controller_ms[k], self._tick_ms[k] = out.controller_ms, out.tick_ms
+        control = self.pipeline.control
+        for name in self.robot.effectors:
+            self.desired_log[k, control.slices[name]] = self.retargeter.desired_wrench(name)
+        truth = None
+        if self.physics:
+            rotations = {n: c.rotation for n, c in self.retargeter.contacts.items()}
+            self.measured_log[k] = self._meter.update_read(self.plant.measurement, rotations)
+            truth = self.plant.sim.ground_truth()
+            self.base_height[k] = truth.base_position[2]
+        else:
+            self.base_height[k] = self.retargeter.state.q[2]
+        if not out.controller_ok:
+            self.controller_faults += 1
+            self._log(f"controller fault (last command held): {out.controller_error}", "ERROR")
         if not out.report.ok:
             self.failures += 1
             if len(self.failure_list) < MAX_LISTED:
@@ -117,7 +147,14 @@ class ScenarioRunner:
             self._log(f"solver failure: {out.report.error}", "ERROR")
         self._track_phases()
         if self.recorder is not None:
-            self.recorder.log_retargeter(self.time, self.retargeter, out.retargeting_ms)
+            if truth is not None:
+                self.recorder.log_retargeter(self.time, self.retargeter, out.retargeting_ms,
+                                             base_position=truth.base_position, q_display=self.plant.sim.q_pinocchio())
+                wrenches = {n: self.measured_log[k, control.slices[n]] for n in self.robot.effectors}
+                self.recorder.log_measured(self.time, self.retargeter, wrenches,
+                                           self.plant.measurement.joint_torques, out.controller_ms, out.tick_ms)
+            else:
+                self.recorder.log_retargeter(self.time, self.retargeter, out.retargeting_ms)
         if on_tick is not None:
             on_tick(self)
 
@@ -145,12 +182,15 @@ class ScenarioRunner:
                 self._log(f"{name}: {self._phases[name].value} → {s.phase.value}")
                 self._phases[name] = s.phase
 
+    def _truth(self):
+        return self.plant.sim.ground_truth()
+
     def _log(self, text: str, level: str = "INFO", t: float | None = None) -> None:
         if self.recorder is not None:
             self.recorder.text("events", self.time if t is None else t, text, level)
 
     def _note_static(self) -> None:
-        if self.mode == "kinematic":
+        if not self.physics:
             if self.scenario.model_error is not None:
                 self.notes.append("model_error ignored: no physics in kinematic mode")
             if self.scenario.world:
@@ -173,6 +213,17 @@ class ScenarioRunner:
         effectors = {name: {"final_desired_position": _floats(rt.effector_pose(name).translation),
                             "final_target_position": _floats(rt.target_pose(name).translation)}
                      for name in self.robot.effectors}
+        if self.physics:
+            window = max(1, int(round(self.window / self.robot.dt)))
+            lo = max(0, ticks - window)
+            for name in self.robot.effectors:
+                sl = self.pipeline.control.slices[name]
+                err = (self.measured_log[lo:ticks, sl] - self.desired_log[lo:ticks, sl])[:, :3]
+                contacts[name].update(
+                    final_measured_force=_floats(self.measured_log[ticks - 1, sl][:3]) if ticks else [0.0] * 3,
+                    force_error_rms=_floats(np.sqrt(np.mean(err ** 2, axis=0))) if ticks else [0.0] * 3,
+                    force_error_final=_floats(err[-1]) if ticks else [0.0] * 3,
+                    normal_force_error_rms=float(np.sqrt(np.mean(err[:, 2] ** 2))) if ticks else 0.0)
         not_reached = self.commands.pending
         notes = list(self.notes)
         if not_reached:
@@ -188,15 +239,19 @@ class ScenarioRunner:
             "dt_s": self.robot.dt,
             "wall_time_s": wall,
             "realtime_factor": self.time / wall if wall > 0 else 0.0,
-            "timing_ms": {"retargeting": {"median": float(np.median(timing)),
-                                          "p99": float(np.percentile(timing, 99)),
-                                          "max": float(np.max(timing)), "mean": float(np.mean(timing))}},
+            "timing_ms": {"retargeting": _stats(timing), "controller": _stats(self._controller_ms[:ticks]),
+                          "tick": _stats(self._tick_ms[:ticks])},
             "qp_iterations": {"median": float(np.median(self._iterations[:ticks])) if ticks else 0.0,
                               "max": int(np.max(self._iterations[:ticks])) if ticks else 0},
             "contacts": contacts,
             "effectors": effectors,
             "base": {"final_position": _floats(rt.state.q[:3])},
             "fell": bool(self.plant.fell()),
+            "fall_time_s": self._truth().fall_time if self.physics else None,
+            "min_base_height_m": (self._truth().min_base_height if self.physics
+                                  else float(self.base_height[:ticks].min()) if ticks else None),
+            "window_s": self.window,
+            "controller_faults": self.controller_faults,
             "solver_failures": self.failures,
             "solver_failure_list": self.failure_list,
             "rejected_commands": self.rejected,
@@ -208,6 +263,27 @@ class ScenarioRunner:
             "recording": str(self.record_path) if self.record_path is not None else None,
             "recording_write_s": getattr(self, "record_write_time", None),
         }
+
+
+def _stats(a: np.ndarray) -> dict:
+    a = a if a.size else np.zeros(1)
+    return {"median": float(np.median(a)), "p99": float(np.percentile(a, 99)), "max": float(np.max(a)),
+            "mean": float(np.mean(a))}
+
+
+def initial_posture(robot: Robot, scenario: Scenario) -> np.ndarray:
+    """The default posture with ``initial.joints`` applied, soles put back on the floor (nq,)."""
+    q = robot.q_default.copy()
+    for name, angle in scenario.initial.joints.items():
+        if name not in robot.joint_names:
+            raise ScenarioError([(f"initial.joints.{name}", f"unknown joint {name!r}")], scenario.source)
+        i = robot.joint_names.index(name)
+        if not robot.position_lower[i] <= angle <= robot.position_upper[i]:
+            raise ScenarioError([(f"initial.joints.{name}", f"{angle} rad is outside "
+                                  f"[{robot.position_lower[i]:.3f}, {robot.position_upper[i]:.3f}]")], scenario.source)
+        q[7 + i] = angle
+    supports = [robot.frame_ids[e.name] for e in robot.effectors.values() if e.support]
+    return place_on_floor(robot.model, q, supports)
 
 
 def _floats(v) -> list[float]:

@@ -11,6 +11,7 @@ the world frame; contact forces in the contact frame; quaternions ``[x, y, z, w]
 
 from __future__ import annotations
 
+import math
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -150,6 +151,15 @@ class Initial(_Model):
 
     contacts: list[str] = ["left_foot", "right_foot"]
     normals: dict[str, Vec3] = {}
+    joints: dict[str, float] = {}   # rad, absolute joint angles replacing the default posture's
+
+    @field_validator("joints")
+    @classmethod
+    def _finite_joints(cls, v: dict[str, float]) -> dict[str, float]:
+        for name, angle in v.items():
+            if not math.isfinite(angle):
+                raise ValueError(f"{name}: must be a finite angle in rad")
+        return v
 
 
 class Scenario(_Model):

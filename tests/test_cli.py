@@ -109,11 +109,10 @@ def test_bad_yaml_exits_2(tmp_path, capsys):
     assert line.startswith(f"seiko: {path}: line 2, column 1: invalid YAML")
 
 
-@pytest.mark.parametrize("mode", ["seiko", "admittance", "open_loop"])
-def test_unavailable_controller_exits_2(capsys, mode):
-    assert main(["scenario", "run", "hand_push", "--controller", mode, "--duration", "0.1"]) == 2
+def test_unknown_controller_exits_2(capsys):
+    assert main(["scenario", "run", "hand_push", "--controller", "pid", "--duration", "0.1"]) == 2
     err = capsys.readouterr().err
-    assert f"'{mode}' is not available in the kinematic-only build" in err and "Traceback" not in err
+    assert "pid" in err and "Traceback" not in err
 
 
 def test_usage_errors_exit_2(capsys):

@@ -215,17 +215,23 @@ def test_disturbance_and_controller_events_in_kinematic_mode(robot):
     assert [(i["event"], i["kind"]) for i in m["ignored_events"]] == [(0, "disturbance")]
     assert "no physics in kinematic mode" in m["ignored_events"][0]["note"]
     (rej,) = m["rejected_commands"]
-    assert rej["event"] == 1 and "not available in the kinematic-only build" in rej["message"]
+    assert rej["event"] == 1 and "needs physics" in rej["message"] and rej["field"] == "controller.mode"
     assert m["events_applied"] == 1 and "model_error ignored: no physics in kinematic mode" in m["notes"]
 
 
 @pytest.mark.parametrize("mode", ["open_loop", "admittance", "seiko"])
-def test_controllers_of_later_issues_are_refused_at_run_time(robot, mode):
-    with pytest.raises(ControllerNotAvailable, match=f"'{mode}' is not available in the kinematic-only build"):
-        ScenarioRunner(scenario([], controller=mode), robot=robot)
-    with pytest.raises(ControllerNotAvailable):
-        ScenarioRunner(scenario([]), robot=robot, controller=mode)
-    assert ScenarioRunner(scenario([], controller=mode), robot=robot, controller="kinematic").mode == "kinematic"
+def test_closed_loop_modes_run_with_physics(robot, mode):
+    """Controllers other than kinematic run on the MuJoCo robot: standing 0.5 s, the measured sole
+    normal forces carry the weight above the sensor sites (854 N for Talos) within 2 %."""
+    runner = ScenarioRunner(scenario([], controller=mode), robot=robot)
+    assert runner.physics and runner.mode == mode
+    m = runner.run(duration=0.5)
+    assert not m["fell"] and m["solver_failures"] == 0 and m["controller_faults"] == 0
+    fz = sum(m["contacts"][f]["final_measured_force"][2] for f in ("left_foot", "right_foot"))
+    assert fz == pytest.approx(854.1, rel=0.02)
+    assert m["timing_ms"]["controller"]["median"] >= 0.0
+    kin = ScenarioRunner(scenario([], controller=mode), robot=robot, controller="kinematic")
+    assert kin.mode == "kinematic" and not kin.physics
 
 
 def test_shortened_run_reports_the_events_not_reached(robot):
