@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 from controller import Phase
-from server.pipeline import ControllerNotAvailable
 from server.runner import ScenarioRunner
 from server.scenario import load_scenario, parse_scenario
 
