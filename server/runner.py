@@ -11,6 +11,7 @@ state at ``t_{k+1}`` is recorded, and ``on_tick(runner)`` is called with ``runne
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -39,6 +40,10 @@ class ScenarioRunner:
                  controller: str | None = None, record_path: str | Path | None = None, *, meshes: bool = True):
         self.scenario = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
         self.robot = robot if robot is not None else load_robot(self.scenario.robot)
+        gains = self.scenario.controller_gains
+        overrides = {k: v for k, v in (("gain_p", gains.gain_p), ("gain_d", gains.gain_d)) if v is not None}
+        if overrides:   # a copy of the robot with other controller gains; the caller's robot is untouched
+            self.robot = dataclasses.replace(self.robot, control=dataclasses.replace(self.robot.control, **overrides))
         if robot is not None:
             errors = check_scenario(self.scenario, RobotInfo.from_robot(robot))
             if errors:
@@ -47,6 +52,7 @@ class ScenarioRunner:
         self.physics = self.mode != "kinematic"
         self.pipeline = Pipeline(self.robot, self.mode, self.physics)
         self.retargeter = self.pipeline.retargeter
+        self.pipeline.control.torque_limits_enabled = gains.torque_limits
         init = self.scenario.initial
         self.q_initial = initial_posture(self.robot, self.scenario)
         self.plant = SimPlant(self.robot, self.scenario) if self.physics else KinematicPlant()

@@ -116,6 +116,14 @@ class ControllerSwitch(_Model):
     mode: Literal[CONTROLLERS]
 
 
+class ControllerGains(_Model):
+    """Overrides of the robot config's ``[controller]`` gains for this scenario (paper eq. 10)."""
+
+    gain_p: NonNegative | None = None   # 1/s
+    gain_d: NonNegative | None = None   # –
+    torque_limits: bool = True          # eq. (11i)/(12) on; off reproduces Fig. 7's middle column
+
+
 class Event(_Model):
     """One timed command: ``at`` seconds from the start and exactly one action key."""
 
@@ -172,6 +180,7 @@ class Scenario(_Model):
     controller: Literal[CONTROLLERS] = "kinematic"
     world: list[WorldObject] = []
     model_error: ModelError | None = None
+    controller_gains: ControllerGains = ControllerGains()
     initial: Initial = Initial()
     events: list[Event] = []
     _source: str | None = PrivateAttr(None)
