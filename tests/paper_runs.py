@@ -14,7 +14,7 @@ from controller import load_robot
 from server.runner import ScenarioRunner
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def robot():
     return load_robot()
 
