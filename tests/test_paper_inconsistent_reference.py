@@ -1,0 +1,81 @@
+"""Paper Fig. S1 (inconsistent reference): SEIKO shifts the CoM to realise an equal split that the
+posture does not support; the effector-admittance baseline cannot, and falls or diverges.
+
+The scenario starts in open loop; at 6 s the event switches to the mode under test, so the run is
+made with the scenario's file and only the switched-to mode differs.
+"""
+
+import numpy as np
+import pytest
+
+from tests.paper_runs import robot, series, times, window
+from server.runner import ScenarioRunner
+from server.scenario import load_scenario
+
+START = 6.0   # s, the controller starts
+
+
+def run_with(mode: str) -> ScenarioRunner:
+    scn = load_scenario("inconsistent_reference")
+    events = [e if e.kind != "controller" else e.model_copy(update={"controller": e.action.model_copy(
+        update={"mode": mode})}) for e in scn.events]
+    runner = ScenarioRunner(scn.model_copy(update={"events": events}), robot=robot())
+    runner.metrics_at_end = runner.run()
+    return runner
+
+
+@pytest.fixture(scope="module")
+def seiko():
+    return run_with("seiko")
+
+
+@pytest.fixture(scope="module")
+def admittance():
+    return run_with("admittance")
+
+
+def split(runner):
+    """Left share of the summed measured sole normal forces, per sample."""
+    left, right = series(runner, "left_foot", 2), series(runner, "right_foot", 2)
+    return left / np.maximum(left + right, 1.0)
+
+
+def test_reference_is_inconsistent_before_the_controller_starts(seiko):
+    s = split(seiko)[window(seiko, 5.0, START)]
+    # open loop: the posture keeps most of the weight on the right foot, far from the 50 % asked for
+    assert s.max() < 0.46
+    desired = series(seiko, "left_foot", 2, "desired")[window(seiko, 2.0, START)]
+    np.testing.assert_allclose(desired, 416.0, atol=1e-9)
+
+
+def test_seiko_reaches_the_equal_split_within_6_s_and_stays_up(seiko):
+    s = split(seiko)
+    t = times(seiko)
+    inside = np.abs(s - 0.5) <= 0.025            # equal split within 5 % of the 50 % share
+    # the first time after which it stays inside until the end
+    outside_after_start = np.flatnonzero(~inside & (t >= START))
+    settle = t[outside_after_start[-1] + 1] if outside_after_start.size else START
+    assert settle - START <= 6.0, f"settled {settle - START:.2f} s after the start"
+    m = seiko.metrics_at_end
+    assert not m["fell"] and m["controller_faults"] == 0 and m["solver_failures"] == 0
+    assert m["min_base_height_m"] > 0.95
+    # the measured total stays the weight above the sensors (854 N): the CoM moved, not the load
+    total = series(seiko, "left_foot", 2) + series(seiko, "right_foot", 2)
+    assert total[window(seiko, 10.0, 14.0)].mean() == pytest.approx(854.1, rel=0.01)
+
+
+def test_seiko_moves_the_com_toward_the_middle(seiko):
+    # without ground truth in the controller: the flexible model's posture moves the pelvis over
+    # the middle of the feet; checked on the simulator's CoM
+    sim = seiko.plant.sim
+    com_y_end = sim.ground_truth().com[1]
+    assert abs(com_y_end) < 0.022      # started near −0.03 m, the middle of the feet is 0
+
+
+def test_admittance_falls_or_diverges(admittance):
+    m = admittance.metrics_at_end
+    s = split(admittance)
+    diverged = np.any(np.abs(s[window(admittance, START, 14.0)] - 0.5) > 0.3)
+    assert m["fell"] or diverged
+    if m["fell"]:
+        assert START < m["fall_time_s"] < 14.0
