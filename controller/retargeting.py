@@ -31,6 +31,7 @@ from controller.robot import Robot
 from controller.switching import ContactState
 
 SOLVED = proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
+RATE_RELAXATION = 10.0   # × wrench-rate limits in the fallback solve of an infeasible tick
 
 
 @dataclass
@@ -125,6 +126,8 @@ class RetargetingQP:
         self.qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
         self.initialised = False
         self.cold_restarts = 0
+        self.relaxations = 0
+        self.relaxed = False
         self.last_status = None
         self.last_iterations = 0
         self.base_residual = np.zeros(6)
@@ -270,6 +273,23 @@ class RetargetingQP:
             self.last_status = qp.results.info.status
             self.last_iterations += int(qp.results.info.iter)
             self.cold_restarts += 1
+        self.relaxed = False
+        if self.last_status != SOLVED:
+            # genuinely infeasible with the hard wrench-rate limits (e.g. a foot unloading while
+            # the posture is saturated): degrade gracefully rather than freeze — widen the rate
+            # box by RATE_RELAXATION for this tick only, and say so (StepReport.status)
+            nv = self.robot.nv
+            lb, ub = self.l_box.copy(), self.u_box.copy()
+            lb[nv:] *= RATE_RELAXATION
+            ub[nv:] *= RATE_RELAXATION
+            qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.EQUALITY_CONSTRAINED_INITIAL_GUESS
+            qp.init(self.H, self.g, self.A, self.b, self.C, self.l, self.u, lb, ub)
+            qp.solve()
+            qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+            self.last_status = qp.results.info.status
+            self.last_iterations += int(qp.results.info.iter)
+            self.relaxed = self.last_status == SOLVED
+            self.relaxations += int(self.relaxed)
         x = qp.results.x
         if self.last_status != SOLVED or not np.isfinite(x).all():
             raise SolverError(f"retargeting QP: {self.last_status.name} after {self.last_iterations} iterations")

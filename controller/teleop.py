@@ -277,7 +277,8 @@ class Retargeter:
             self.overrides.pop(name, None)
             pose = self.effector_pose(name)
             self.filters[name].reset(pose.translation, pose.rotation)
-        self.last_report = StepReport(True, "solved", self.qp.last_iterations, removed)
+        status = "solved_relaxed_rates" if self.qp.relaxed else "solved"
+        self.last_report = StepReport(True, status, self.qp.last_iterations, removed)
         return self.last_report
 
     def phase(self, name: str) -> Phase:
