@@ -8,9 +8,9 @@ made with the scenario's file and only the switched-to mode differs.
 import numpy as np
 import pytest
 
-from tests.paper_runs import robot, series, times, window
 from server.runner import ScenarioRunner
 from server.scenario import load_scenario
+from tests.paper_runs import robot, series, times, window
 
 START = 6.0   # s, the controller starts
 

@@ -1,0 +1,58 @@
+"""Faults in the closed loop: an injected QP failure holds the last safe command, is recorded,
+and the loop goes on with the robot standing."""
+
+import numpy as np
+import pytest
+
+from controller.errors import SolverError
+from server.recording import RecordingReader
+from server.runner import ScenarioRunner
+from server.scenario import parse_scenario
+
+FAIL_FROM, FAIL_TO = 500, 520     # ticks (1.0 s to 1.04 s)
+
+
+def standing(mode="seiko", duration=2.0):
+    return parse_scenario({"name": "standing", "duration": duration, "controller": mode,
+                           "initial": {"contacts": ["left_foot", "right_foot"]}})
+
+
+def inject(obj, method: str, ticks: range, counter: dict):
+    original = getattr(obj, method)
+
+    def failing(*args, **kwargs):
+        counter["calls"] += 1
+        if counter["calls"] - 1 in ticks:
+            raise SolverError("injected failure")
+        return original(*args, **kwargs)
+
+    setattr(obj, method, failing)
+
+
+def test_controller_failure_holds_the_last_command_and_the_loop_goes_on(robot, tmp_path):
+    runner = ScenarioRunner(standing(), robot=robot, record_path=tmp_path / "faults.rrd")
+    inject(runner.pipeline.control.controller, "step", range(FAIL_FROM, FAIL_TO), {"calls": 0})
+    commands = []
+    metrics = runner.run(on_tick=lambda r: commands.append(r.last_output.q_command.copy()))
+    commands = np.array(commands)
+    held = commands[FAIL_FROM:FAIL_TO]
+    np.testing.assert_array_equal(held, np.broadcast_to(commands[FAIL_FROM - 1], held.shape))
+    assert not np.array_equal(commands[FAIL_TO + 5], commands[FAIL_FROM - 1])   # it resumes
+    assert metrics["controller_faults"] == FAIL_TO - FAIL_FROM
+    assert not metrics["fell"] and runner.tick == 1000
+    fz = sum(metrics["contacts"][f]["final_measured_force"][2] for f in ("left_foot", "right_foot"))
+    assert fz == pytest.approx(854.1, rel=0.02)
+    with RecordingReader(tmp_path / "faults.rrd") as rec:
+        assert "/events" in rec.entities()
+
+
+def test_retargeting_failure_holds_the_desired_state_and_the_loop_goes_on(robot):
+    runner = ScenarioRunner(standing(), robot=robot)
+    inject(runner.retargeter.qp, "solve", range(FAIL_FROM, FAIL_TO), {"calls": 0})
+    qs = []
+    metrics = runner.run(on_tick=lambda r: qs.append(r.retargeter.state.q.copy()))
+    qs = np.array(qs)
+    held = qs[FAIL_FROM:FAIL_TO]
+    np.testing.assert_array_equal(held, np.broadcast_to(qs[FAIL_FROM - 1], held.shape))
+    assert metrics["solver_failures"] == FAIL_TO - FAIL_FROM and len(metrics["solver_failure_list"]) > 0
+    assert not metrics["fell"] and metrics["controller_faults"] == 0
