@@ -1,0 +1,41 @@
+"""Real-time factor of whole closed-loop scenarios, headless (no recording); JSON out.
+
+Lockstep: physics at 1 kHz (MuJoCo), control at 500 Hz (estimation, retargeting, SEIKO Controller),
+as fast as the machine allows. RTF = simulated time / wall time; the target is ≥ 3.
+
+    OPENBLAS_NUM_THREADS=1 .venv/bin/python bench/bench_closed_loop.py [SCENARIO ...] [--mode seiko]
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+
+from controller import load_robot  # noqa: E402
+from server.runner import ScenarioRunner  # noqa: E402
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__)
+    p.add_argument("scenarios", nargs="*", default=["inconsistent_reference", "wall_push"])
+    p.add_argument("--mode", default="seiko")
+    args = p.parse_args()
+    robot = load_robot()
+    out = {"machine": {"cores": os.cpu_count(), "load_average": os.getloadavg()}}
+    for name in args.scenarios:
+        m = ScenarioRunner(name, robot=robot, controller=args.mode).run()
+        t = m["timing_ms"]
+        out[name] = {"sim_time_s": m["sim_time_s"], "wall_time_s": round(m["wall_time_s"], 2),
+                     "realtime_factor": round(m["realtime_factor"], 2), "fell": m["fell"],
+                     "tick_ms": {k: round(v, 3) for k, v in t["tick"].items()},
+                     "retargeting_ms": {k: round(v, 3) for k, v in t["retargeting"].items()},
+                     "controller_ms": {k: round(v, 3) for k, v in t["controller"].items()}}
+    print(json.dumps(out, indent=1))
+
+
+if __name__ == "__main__":
+    main()
