@@ -1,0 +1,78 @@
+"""Whole-body damping versus Kd (paper Fig. 5): logarithmic decrement of the pelvis sway; JSON out.
+
+Runs the shipped ``torso_pushes`` scenario (SEIKO Controller, three 60 N × 0.15 s forward pushes on
+the torso) once per Kd, records the IMU's sagittal angular velocity (gyro y, rad/s, base frame) and,
+after each push, the successive peaks of |ω|. The decrement is the mean of log(|ω_k| / |ω_k+1|) over
+the first ``--peaks`` peaks after each push (half-period peaks, so it is per half period), as the
+paper's δ = avg log(ω(t)/ω(t+T)) with T the peak spacing.
+
+    OPENBLAS_NUM_THREADS=1 .venv/bin/python bench/bench_damping.py [--kd 0 0.01 0.02 0.05]
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from controller import load_robot  # noqa: E402
+from server.runner import ScenarioRunner  # noqa: E402
+from server.scenario import load_scenario  # noqa: E402
+
+
+def peaks(signal: np.ndarray, min_spacing: int) -> np.ndarray:
+    """Indices of the local maxima of |signal| at least ``min_spacing`` samples apart."""
+    a = np.abs(signal)
+    idx = [i for i in range(1, len(a) - 1) if a[i] >= a[i - 1] and a[i] > a[i + 1]]
+    out: list[int] = []
+    for i in idx:
+        if out and i - out[-1] < min_spacing:
+            if a[i] > a[out[-1]]:
+                out[-1] = i
+            continue
+        out.append(i)
+    return np.array(out, dtype=int)
+
+
+def decrement(gyro: np.ndarray, dt: float, pushes: list[float], n_peaks: int) -> dict:
+    t = (np.arange(len(gyro)) + 1) * dt
+    values, first_peaks, spacings = [], [], []
+    for t0 in pushes:
+        seg_mask = (t > t0 + 0.15) & (t < t0 + 3.5)
+        seg = gyro[seg_mask]
+        p = peaks(seg, int(0.15 / dt))[:n_peaks + 1]
+        amps = np.abs(seg[p])
+        if len(amps) >= 2:
+            values += list(np.log(amps[:-1] / amps[1:]))
+            first_peaks.append(float(amps[0]))
+            spacings += list(np.diff(p) * dt)
+    return {"log_decrement": round(float(np.mean(values)), 3) if values else None,
+            "first_peak_rad_s": round(float(np.mean(first_peaks)), 4) if first_peaks else None,
+            "peak_spacing_s": round(float(np.mean(spacings)), 3) if spacings else None}
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__)
+    p.add_argument("--kd", type=float, nargs="+", default=[0.0, 0.01, 0.02, 0.05])
+    p.add_argument("--peaks", type=int, default=3)
+    args = p.parse_args()
+    robot = load_robot()
+    base = load_scenario("torso_pushes")
+    pushes = [e.at for e in base.events if e.kind == "disturbance"]
+    out = {"machine": {"cores": os.cpu_count(), "load_average": os.getloadavg()}, "runs": {}}
+    for kd in args.kd:
+        scn = base.model_copy(update={"controller_gains": base.controller_gains.model_copy(update={"gain_d": kd})})
+        gyro: list[float] = []
+        runner = ScenarioRunner(scn, robot=robot)
+        m = runner.run(on_tick=lambda r: gyro.append(float(r.plant.measurement.imu_angular_velocity[1])))
+        out["runs"][str(kd)] = {"fell": m["fell"], **decrement(np.array(gyro), robot.dt, pushes, args.peaks)}
+    print(json.dumps(out, indent=1))
+
+
+if __name__ == "__main__":
+    main()
