@@ -69,7 +69,7 @@ def main() -> None:
         scn = base.model_copy(update={"controller_gains": base.controller_gains.model_copy(update={"gain_d": kd})})
         gyro: list[float] = []
         runner = ScenarioRunner(scn, robot=robot)
-        m = runner.run(on_tick=lambda r: gyro.append(float(r.plant.measurement.imu_angular_velocity[1])))
+        m = runner.run(on_tick=lambda r, g=gyro: g.append(float(r.plant.measurement.imu_angular_velocity[1])))
         out["runs"][str(kd)] = {"fell": m["fell"], **decrement(np.array(gyro), robot.dt, pushes, args.peaks)}
     print(json.dumps(out, indent=1))
 
