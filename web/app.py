@@ -1,0 +1,197 @@
+"""The browser teleoperation UI (viser), a bridge to the bus: ``python -m web`` / ``seiko web``.
+
+    python -m web [--host 127.0.0.1] [--port 8080] [--connect tcp/127.0.0.1:7448 | --zenoh-config F]
+                  [--prefix seiko] [--robot talos] [--rate 25]
+
+It talks to the control node only through Zenoh (docs/protocol.md): it reads ``P/robot/truth``,
+``P/control/state``, ``P/control/events``, ``P/robot/status``, the liveliness tokens ``P/alive/**``
+and the world (``P/robot/world``), and sends every operator action as a ``P/control/command`` query.
+
+Threads: Zenoh's callbacks fill the bus client's slots; viser's callbacks queue commands; one
+sender thread sends them; one world thread fetches ``P/robot/world``; and the UI loop here, at
+``--rate`` Hz, mutates the viser handles (the 3D scene every tick, the plots at ``PLOT_HZ``).
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import argparse  # noqa: E402
+import logging  # noqa: E402
+import signal  # noqa: E402
+import sys  # noqa: E402
+import threading  # noqa: E402
+import time  # noqa: E402
+
+from web import keys  # noqa: E402
+
+log = logging.getLogger("web")
+PLOT_HZ = 5.0
+#: Accepted replies of these streamed commands update the reply line without a notification.
+QUIET_TYPES = ("move", "push", "velocity")
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="seiko web", description="SEIKO Teleop browser UI (viser), a bus front end")
+    p.add_argument("--host", default="127.0.0.1", help="HTTP host (default 127.0.0.1: loopback only)")
+    p.add_argument("--port", type=int, default=8080, help="HTTP port (the next free one if busy; default 8080)")
+    p.add_argument("--zenoh-config", metavar="FILE", help="Zenoh JSON5 config (default: loopback peer)")
+    p.add_argument("--connect", metavar="ENDPOINT", action="append", default=[],
+                   help="Zenoh endpoint of the hub (default tcp/127.0.0.1:7448; repeatable)")
+    p.add_argument("--listen", metavar="ENDPOINT", action="append", default=[],
+                   help="be a peer listening on ENDPOINT instead of a client of the hub")
+    p.add_argument("--prefix", default=keys.DEFAULT_PREFIX, help="key prefix P (default seiko)")
+    p.add_argument("--robot", default="talos", help="robot config (for the meshes and effectors; default talos)")
+    p.add_argument("--rate", type=float, default=25.0, help="UI update rate, Hz (default 25)")
+    p.add_argument("--quiet", action="store_true", help="no viser banner")
+    return p.parse_args(argv)
+
+
+class WorldFetcher(threading.Thread):
+    """Fetches ``P/robot/world`` at start, after a reset and whenever the robot node (re)appears."""
+
+    def __init__(self, bus):
+        super().__init__(name="web-world", daemon=True)
+        self.bus = bus
+        self.wanted = threading.Event()
+        self.wanted.set()
+        self.stop = threading.Event()
+        self.lock = threading.Lock()
+        self.result: list | None = None
+        self.seq = 0
+
+    def run(self) -> None:
+        while not self.stop.is_set():
+            if not self.wanted.wait(timeout=0.5):
+                continue
+            raw = self.bus.query_json(self.bus.keys.robot_world, timeout=2.0)
+            objects = world_objects(raw)
+            if objects is None:
+                self.stop.wait(1.0)        # no robot node yet: retry
+                continue
+            self.wanted.clear()
+            with self.lock:
+                self.result, self.seq = objects, self.seq + 1
+
+
+def world_objects(raw) -> list | None:
+    """The object list of a ``P/robot/world`` reply (a list, or a dict with ``world``/``objects``)."""
+    if isinstance(raw, list):
+        return raw
+    if isinstance(raw, dict):
+        for k in ("world", "objects"):
+            if isinstance(raw.get(k), list):
+                return raw[k]
+    return None
+
+
+class WebApp:
+    """Everything the UI owns; :meth:`run` is the UI loop."""
+
+    def __init__(self, args: argparse.Namespace):
+        import viser
+
+        from controller.robot import load_robot
+        from server.scenario import list_scenarios
+        from web.bus import BusClient
+        from web.panels import ContactPanel, ControlPanel, TargetPanel
+        from web.plots import PlotsPanel
+        from web.scene import SceneView
+        from web.status import StatusPanel
+
+        self.args = args
+        self.robot = load_robot(args.robot)
+        conf = keys.session_config(args.zenoh_config, args.connect or None, args.listen or None)
+        self.bus = BusClient(conf, prefix=args.prefix)
+        self.server = viser.ViserServer(host=args.host, port=args.port, label="SEIKO Teleop",
+                                        verbose=not args.quiet)
+        self.server.gui.configure_theme(control_width="large", show_logo=False, show_share_button=False)
+        self.status = StatusPanel(self.server)
+        self.scene = SceneView(self.server, self.robot, self.bus.send)
+        self.contacts = ContactPanel(self.server, self.robot, self.bus.send)
+        self.targets = TargetPanel(self.server, self.robot, self.scene.targets)
+        self.control = ControlPanel(self.server, self.bus.send, [s.name for s in list_scenarios()])
+        self.plots = PlotsPanel(self.server, list(self.robot.effectors), self.robot.joint_names)
+        self.world = WorldFetcher(self.bus)
+        self.stop = threading.Event()
+        self._world_seq = 0
+        self._robot_alive = False
+
+    @property
+    def url(self) -> str:
+        host = self.server.get_host()
+        host = "127.0.0.1" if host in ("0.0.0.0", "::", "") else host
+        return f"http://{host}:{self.server.get_port()}"
+
+    def run(self) -> None:
+        self.world.start()
+        period = 1.0 / max(self.args.rate, 1.0)
+        last_plot, last_seq = 0.0, -1
+        while not self.stop.is_set():
+            t0 = time.monotonic()
+            try:
+                last_plot, last_seq = self._tick(t0, last_plot, last_seq)
+            except Exception:   # noqa: BLE001 - a bad payload must not kill the UI
+                log.exception("UI update failed")
+            self.stop.wait(max(0.0, period - (time.monotonic() - t0)))
+
+    def _tick(self, now: float, last_plot: float, last_seq: int) -> tuple[float, int]:
+        for reply in self.bus.pop_replies():
+            self.status.show_reply(reply, notify=not reply.ok or reply.command.get("type") not in QUIET_TYPES)
+            if reply.ok and reply.command.get("type") == "reset":
+                self.world.wanted.set()
+        self.status.add_events(self.bus.pop_events())
+        alive = self.bus.alive()
+        if ("robot" in alive) != self._robot_alive:
+            self._robot_alive = "robot" in alive
+            if self._robot_alive:
+                self.world.wanted.set()
+        with self.world.lock:
+            world, wseq = self.world.result, self.world.seq
+        if wseq != self._world_seq and world is not None:
+            self._world_seq = wseq
+            self.scene.set_world(world)
+        _, truth, _ = self.bus.latest("truth")
+        seq, state, age = self.bus.latest("state")
+        _, status, _ = self.bus.latest("status")
+        self.scene.update(truth, state, show_ghost=self.targets.show_ghost.value)
+        self.status.update(alive, state, age, truth, status)
+        self.contacts.update(state)
+        self.targets.update(state)
+        self.control.update(state)
+        if state is not None and seq != last_seq:
+            self.plots.add(state)
+            last_seq = seq
+        if now - last_plot >= 1.0 / PLOT_HZ:
+            self.plots.refresh(state)
+            last_plot = now
+        return last_plot, last_seq
+
+    def close(self) -> None:
+        self.stop.set()
+        self.world.stop.set()
+        try:
+            self.server.stop()
+        finally:
+            self.bus.close()
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="web: %(levelname)s %(message)s")
+    app = WebApp(args)
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(sig, lambda *_: app.stop.set())
+    print(f"web: {app.url}", flush=True)
+    try:
+        app.run()
+    finally:
+        app.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

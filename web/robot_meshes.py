@@ -1,0 +1,106 @@
+"""A robot drawn in viser from its URDF meshes, posed by a Pinocchio configuration ``q``.
+
+viser's ``ViserUrdf`` needs yourdfpy (an optional extra of viser 1.1, not installed here) and its
+actuated-joint order; posing the meshes with Pinocchio's own forward kinematics takes the
+project's ``q`` (``[x y z, qx qy qz qw, joints…]``, Pinocchio layout) as it is, floating base
+included, so there is no joint-order map to get wrong.
+
+Scene layout: ``<root>/j<joint id>`` is a frame per joint placed in the world (``oMi``); each
+visual geometry is a child mesh at its fixed placement in that joint's frame. One update moves only
+the joint frames (33 on Talos).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+import trimesh
+import viser
+
+from web.frames import mat_to_wxyz
+
+_CACHE: dict[tuple[str, str], list] = {}
+
+
+def _visual_meshes(model: pin.Model, urdf_path: Path, package_dir: Path) -> list:
+    """``(name, parent joint, placement, trimesh or None, primitive, rgba)`` per visual geometry."""
+    key = (str(urdf_path), str(package_dir))
+    if key in _CACHE:
+        return _CACHE[key]
+    visual = pin.buildGeomFromUrdf(model, str(urdf_path), pin.GeometryType.VISUAL,
+                                   package_dirs=[str(package_dir)])
+    out = []
+    for g in visual.geometryObjects:
+        rgba = np.clip(np.asarray(g.meshColor, float), 0, 1)
+        mesh, prim = None, None
+        path = Path(g.meshPath)
+        if path.suffix and path.exists():
+            loaded = trimesh.load(str(path), force="mesh")
+            if isinstance(loaded, trimesh.Trimesh) and len(loaded.faces):
+                mesh = loaded.copy()
+                mesh.apply_scale(np.asarray(g.meshScale, float))
+        else:
+            prim = g.geometry
+        out.append((g.name, int(g.parentJoint), pin.SE3(g.placement), mesh, prim, rgba))
+    _CACHE[key] = out
+    return out
+
+
+class RobotMeshes:
+    """The robot's visual meshes under ``root``; :meth:`update` poses them from ``q``.
+
+    ``color``/``opacity`` override the URDF colours (the translucent ghost of the desired posture).
+    """
+
+    def __init__(self, server: viser.ViserServer, model: pin.Model, urdf_path: Path, package_dir: Path,
+                 root: str, color: tuple[int, int, int] | None = None, opacity: float | None = None):
+        self.model = model
+        self.data = model.createData()
+        self.root = root
+        self._last_q: np.ndarray | None = None
+        self._root = server.scene.add_frame(root, show_axes=False)
+        self._frames: dict[int, viser.FrameHandle] = {}
+        for name, joint, placement, mesh, prim, rgba in _visual_meshes(model, urdf_path, package_dir):
+            if joint not in self._frames:
+                self._frames[joint] = server.scene.add_frame(f"{root}/j{joint}", show_axes=False)
+            rgb = tuple(int(255 * c) for c in rgba[:3]) if color is None else color
+            kw = dict(wxyz=mat_to_wxyz(placement.rotation), position=placement.translation)
+            node = f"{root}/j{joint}/{name}"
+            if mesh is not None:
+                server.scene.add_mesh_simple(node, np.asarray(mesh.vertices, np.float32),
+                                             np.asarray(mesh.faces, np.uint32), color=rgb, opacity=opacity,
+                                             cast_shadow=False, receive_shadow=False, **kw)
+            elif prim is not None and hasattr(prim, "halfSide"):
+                server.scene.add_box(node, color=rgb, dimensions=2 * np.asarray(prim.halfSide), opacity=opacity,
+                                     cast_shadow=False, receive_shadow=False, **kw)
+            elif prim is not None and hasattr(prim, "halfLength"):
+                server.scene.add_cylinder(node, radius=float(prim.radius), height=2 * float(prim.halfLength),
+                                          color=rgb, opacity=opacity, cast_shadow=False, receive_shadow=False,
+                                          **kw)
+
+    @property
+    def visible(self) -> bool:
+        return self._root.visible
+
+    @visible.setter
+    def visible(self, value: bool) -> None:
+        self._root.visible = bool(value)
+
+    def update(self, q) -> bool:
+        """Pose the meshes from ``q`` (nq, Pinocchio layout). Returns False if ``q`` is unusable."""
+        q = np.asarray(q, float)
+        if q.shape != (self.model.nq,) or not np.all(np.isfinite(q)):
+            return False
+        if self._last_q is not None and np.allclose(q, self._last_q, atol=1e-5, rtol=0):
+            return True
+        q = q.copy()
+        q[3:7] /= max(np.linalg.norm(q[3:7]), 1e-12)
+        pin.forwardKinematics(self.model, self.data, q)
+        for joint, frame in self._frames.items():
+            M = self.data.oMi[joint]
+            frame.wxyz = mat_to_wxyz(M.rotation)
+            frame.position = M.translation.copy()
+        self._last_q = q
+        return True

@@ -1,0 +1,147 @@
+"""The 3D scene: the simulated robot, the retargeted ghost, the world, contact forces, CoPs, targets.
+
+Everything is created once; :meth:`SceneView.update` mutates ``.position`` / ``.wxyz`` / ``.points``
+/ ``.visible`` from the latest bus payloads. Nodes live on the server's shared scene, so every
+browser sees the same thing.
+
+Forces are drawn at 1 mm/N (``FORCE_SCALE``) from the contact point: the control state gives them
+in the contact frame (sole frame for feet, the world-fixed contact frame for hands) with that
+frame's world ``rotation``; the contact point is taken from the simulated robot (``truth`` q).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import viser
+
+from controller.robot import Robot
+from web.frames import as_rotation, mat_to_wxyz, rpy_to_mat
+from web.robot_meshes import RobotMeshes
+from web.targets import TargetGizmos
+
+FORCE_SCALE = 0.001           # m per N
+DESIRED_RGB = (40, 110, 235)  # desired force / CoP: blue
+MEASURED_RGB = (245, 140, 20) # measured force / CoP: orange
+GHOST_RGB = (90, 170, 255)
+WORLD_RGB = (170, 160, 140)
+
+#: A contact is drawn with forces while in one of these phases.
+ACTIVE_PHASES = ("enabling", "enabled", "disabling")
+
+
+class SceneView:
+    """Owns every scene node; ``send`` queues a teleop command (the gizmos use it)."""
+
+    def __init__(self, server: viser.ViserServer, robot: Robot, send, ghost_opacity: float = 0.35):
+        self.server = server
+        self.robot = robot
+        scene = server.scene
+        scene.set_up_direction("+z")
+        scene.add_grid("/floor", width=6.0, height=6.0, plane="xy", cell_size=0.25, section_size=1.0)
+        self.body = RobotMeshes(server, robot.model, robot.urdf_path, robot.package_dir, "/robot")
+        self.ghost = RobotMeshes(server, robot.model, robot.urdf_path, robot.package_dir, "/ghost",
+                                 color=GHOST_RGB, opacity=ghost_opacity)
+        self.ghost.visible = False
+        self._data = robot.model.createData()
+        self._world_nodes: list = []
+        self.world: list[dict] = []
+        self._arrows: dict[tuple[str, str], viser.SceneNodeHandle] = {}
+        self._cops: dict[tuple[str, str], viser.SceneNodeHandle] = {}
+        for name, eff in robot.effectors.items():
+            for kind, rgb, radius in (("desired", DESIRED_RGB, 0.006), ("measured", MEASURED_RGB, 0.010)):
+                self._arrows[name, kind] = scene.add_arrows(
+                    f"/forces/{name}/{kind}", np.zeros((1, 2, 3)) + [[[0, 0, 0], [0, 0, 0.01]]], rgb,
+                    shaft_radius=radius, head_radius=2.5 * radius, head_length=0.03, visible=False)
+                if eff.kind == "plane":
+                    self._cops[name, kind] = scene.add_icosphere(
+                        f"/cop/{name}/{kind}", radius=0.012 if kind == "measured" else 0.009, color=rgb,
+                        visible=False, cast_shadow=False)
+        self.targets = TargetGizmos(server, list(robot.effectors), send)
+        server.initial_camera.position = (2.6, -2.2, 1.7)
+        server.initial_camera.look_at = (0.1, 0.0, 0.8)
+
+    # --- world -------------------------------------------------------------------------------------
+    def set_world(self, objects: list[dict]) -> None:
+        """Replace the environment objects (``P/robot/world``: ``wall`` / ``box`` entries)."""
+        for node in self._world_nodes:
+            node.remove()
+        self._world_nodes = []
+        self.world = list(objects)
+        for i, obj in enumerate(objects):
+            try:
+                node = self._add_object(i, obj)
+            except (KeyError, TypeError, ValueError) as exc:
+                node = self.server.scene.add_label(f"/world/{i}_bad", f"bad world object {i}: {exc}")
+            if node is not None:
+                self._world_nodes.append(node)
+
+    def _add_object(self, i: int, obj: dict):
+        kind = obj.get("type")
+        if kind == "wall":
+            from sim.spec import Wall  # the simulator's own wall geometry (imports MuJoCo: lazily)
+            from sim.world import wall_frame
+            wall = Wall(**obj)
+            R, centre = wall_frame(wall)
+            return self.server.scene.add_box(
+                f"/world/{i}_wall", color=WORLD_RGB, opacity=0.6,
+                dimensions=(wall.size[0], wall.size[1], wall.thickness), wxyz=mat_to_wxyz(R), position=centre)
+        if kind == "box":
+            return self.server.scene.add_box(
+                f"/world/{i}_box", color=WORLD_RGB, opacity=0.85, dimensions=tuple(obj["size"]),
+                wxyz=mat_to_wxyz(rpy_to_mat(obj.get("rpy", (0, 0, 0)))), position=tuple(obj["position"]))
+        return self.server.scene.add_label(f"/world/{i}_unknown", f"unknown object type {kind!r}",
+                                           position=tuple(obj.get("position", (0, 0, 0))))
+
+    # --- per frame ---------------------------------------------------------------------------------
+    def update(self, truth: dict | None, state: dict | None, show_ghost: bool = True) -> None:
+        with self.server.atomic():
+            q = None
+            if truth is not None and truth.get("q") is not None:
+                q = np.asarray(truth["q"], float)
+                if not self.body.update(q):
+                    q = None
+            if state is not None and show_ghost and state.get("q_desired") is not None:
+                self.ghost.visible = self.ghost.update(state["q_desired"])
+            else:
+                self.ghost.visible = False
+            self._update_forces(q, state)
+            self.targets.update(state)
+
+    def _frame_poses(self, q: np.ndarray | None) -> dict[str, pin.SE3]:
+        if q is None:
+            return {}
+        q = q.copy()
+        q[3:7] /= max(np.linalg.norm(q[3:7]), 1e-12)
+        pin.framesForwardKinematics(self.robot.model, self._data, q)
+        return {n: self._data.oMf[f] for n, f in self.robot.frame_ids.items()}
+
+    def _update_forces(self, q: np.ndarray | None, state: dict | None) -> None:
+        poses = self._frame_poses(q)
+        contacts = (state or {}).get("contacts") or {}
+        for name in self.robot.effectors:
+            c = contacts.get(name) or {}
+            pose = poses.get(name)
+            active = pose is not None and c.get("phase", "enabled" if c.get("enabled") else "disabled") in ACTIVE_PHASES
+            R = as_rotation(c.get("rotation"))
+            if R is None and pose is not None:
+                R = pose.rotation
+            for kind in ("desired", "measured"):
+                arrow = self._arrows[name, kind]
+                f = c.get(f"force_{kind}")
+                ok = active and f is not None and len(f) >= 3 and np.all(np.isfinite(f[:3]))
+                if ok:
+                    start = pose.translation
+                    end = start + FORCE_SCALE * (R @ np.asarray(f[:3], float))
+                    ok = np.linalg.norm(end - start) > 1e-4
+                    if ok:
+                        arrow.points = np.array([[start, end]], np.float32)
+                arrow.visible = bool(ok)
+                cop_node = self._cops.get((name, kind))
+                if cop_node is not None:
+                    cop = c.get(f"cop_{kind}")
+                    show = active and cop is not None and len(cop) == 2 and np.all(np.isfinite(cop))
+                    if show:
+                        cop_node.position = pose.translation + R @ np.array([cop[0], cop[1], 0.0])
+                    cop_node.visible = bool(show)
+
