@@ -4,10 +4,12 @@
                                     [--duration S] [--no-meshes]
     seiko scenario list
     seiko scenario validate FILE_OR_NAME
+    seiko run [--scenario NAME|FILE] [--controller seiko|admittance|open_loop] [--host 127.0.0.1]
+              [--record OUT.rrd] [--zenoh-config FILE] [--api-port 8000] [--web-port 8080] [--rerun-serve]
+    seiko bus | robot | control | recorder | api | web     (one node of the live service, see server/live.py)
 
 Exit codes: 0 success, 2 a bad scenario, argument or unavailable controller (one line per error,
-no traceback), 1 an unexpected failure. New command groups register in :data:`COMMANDS`
-(``seiko run``, ``seiko robot``, ``seiko control``, ``seiko api`` come later).
+no traceback), 1 an unexpected failure. New command groups register in :data:`COMMANDS`.
 """
 
 from __future__ import annotations
@@ -124,8 +126,85 @@ def cmd_scenario_validate(args) -> int:
     return EXIT_OK
 
 
+# --- the live service: seiko run, bus, robot, control, recorder, api, web -------------------------
+LIVE_MODES = ("seiko", "admittance", "open_loop")
+
+
+def _live(name: str):
+    def run(args) -> int:
+        from server import live
+        from server.bus import BusUnavailable
+        try:
+            return getattr(live, f"cmd_{name}")(args)
+        except BusUnavailable as exc:
+            raise UsageError(str(exc)) from None
+    return run
+
+
+def _add_live(sub: argparse._SubParsersAction) -> None:
+    from server.bus import add_bus_arguments
+    from server.protocol import DEFAULT_PORT, DEFAULT_PREFIX
+
+    rec_dir = Path("out/recordings")
+    run = sub.add_parser("run", help="the live service on this machine: robot, control, recorder, API, web UI")
+    run.add_argument("--scenario", metavar="NAME|FILE", help="world, initial contacts and events of a scenario")
+    run.add_argument("--controller", choices=LIVE_MODES, default="seiko", help="controller mode (default: %(default)s)")
+    run.add_argument("--host", default="127.0.0.1", help="address of the API and web UI (default: %(default)s)")
+    run.add_argument("--record", metavar="OUT.rrd", type=Path, help="record the live state from the start")
+    run.add_argument("--zenoh-config", metavar="FILE", type=Path, help="Zenoh JSON5 config for every node (no hub)")
+    run.add_argument("--api-port", type=int, default=8000, help="HTTP API port (default: %(default)s)")
+    run.add_argument("--web-port", type=int, default=8080, help="web UI port (default: %(default)s)")
+    run.add_argument("--bus-port", type=int, default=DEFAULT_PORT,
+                     help="loopback port of the bus hub (default: %(default)s)")
+    run.add_argument("--prefix", default=DEFAULT_PREFIX, help="key prefix (default: %(default)s)")
+    run.add_argument("--recordings-dir", type=Path, default=rec_dir, help="where recordings go (default: %(default)s)")
+    run.add_argument("--api-token", help="token required for API writes (or env SEIKO_API_TOKEN)")
+    run.add_argument("--rerun-serve", action="store_true", help="stream the live state to Rerun's web viewer")
+    run.add_argument("--rerun-web-port", type=int, default=9090, help="Rerun web viewer port (default: %(default)s)")
+    run.add_argument("--no-restart", action="store_true", help="do not restart a node that dies")
+    run.set_defaults(func=_live("run"))
+
+    bus = sub.add_parser("bus", help="the bus hub alone: a Zenoh peer listening on loopback")
+    bus.add_argument("--host", default="127.0.0.1")
+    bus.add_argument("--port", type=int, default=DEFAULT_PORT)
+    bus.add_argument("--prefix", default=DEFAULT_PREFIX)
+    bus.set_defaults(func=_live("bus"))
+
+    def node(name: str, help: str, scenario: bool = True):
+        p = sub.add_parser(name, help=help)
+        add_bus_arguments(p)
+        p.add_argument("--robot", default="talos", help="robot config (default: %(default)s)")
+        if scenario:
+            p.add_argument("--scenario", metavar="NAME|FILE", help="world, model error, initial contacts and events")
+        p.set_defaults(func=_live(name))
+        return p
+
+    robot = node("robot", "the simulated robot node (500 Hz, real time)")
+    control = node("control", "the control node (ControlPipeline on the robot's sensor stream)")
+    control.add_argument("--controller", choices=LIVE_MODES, default="seiko")
+    for p in (robot, control):
+        p.add_argument("--realtime", choices=("fifo", "nice", "off"), default="fifo",
+                       help="scheduling of the 500 Hz loop: SCHED_FIFO 10 (default; falls back to nice -10), "
+                            "nice -10, or unchanged")
+    recorder = node("recorder", "the recorder node (control state → .rrd)", scenario=False)
+    recorder.add_argument("--recordings-dir", type=Path, default=rec_dir)
+    recorder.add_argument("--record", metavar="OUT.rrd", type=Path, help="start recording to this file at once")
+    recorder.add_argument("--no-meshes", action="store_true", help="leave the robot meshes out of recordings")
+    recorder.add_argument("--rerun-serve", action="store_true", help="serve Rerun's web viewer with the live state")
+    recorder.add_argument("--rerun-grpc-port", type=int, default=9876)
+    recorder.add_argument("--rerun-web-port", type=int, default=9090)
+    api = node("api", "the HTTP API (FastAPI, OpenAPI at /docs)", scenario=False)
+    api.add_argument("--host", default="127.0.0.1", help="bind address (non-loopback needs a token)")
+    api.add_argument("--port", type=int, default=8000)
+    api.add_argument("--api-token", help="token required for writes (or env SEIKO_API_TOKEN)")
+    api.add_argument("--recordings-dir", type=Path, default=rec_dir)
+    web = node("web", "the browser UI (the web package), if installed", scenario=False)
+    web.add_argument("--host", default="127.0.0.1")
+    web.add_argument("--port", type=int, default=8080)
+
+
 # --- entry ---------------------------------------------------------------------------------------
-COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [_add_scenario]
+COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [_add_scenario, _add_live]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,315 @@
+"""The live service's processes: ``seiko run`` (all of them on one machine) and one entry per node.
+
+``seiko run`` opens the bus hub itself (a Zenoh peer listening on ``tcp/127.0.0.1:<bus-port>``)
+and starts every node as a child process, a client of that hub: ``robot`` (the simulator at
+500 Hz), ``control`` (``ControlPipeline`` at 500 Hz on the sensor stream), ``recorder``, ``api``
+(HTTP, FastAPI) and ``web`` (when the ``web`` package provides ``web.app.main``). A child that dies
+is reported and restarted after 1 s (``--no-restart`` to keep it down); the others keep running.
+Ctrl-C or SIGTERM stops every child (SIGTERM, then SIGKILL after 5 s).
+"""
+
+from __future__ import annotations
+
+import gc
+import importlib.util
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+WEB_HOOK = "web.app"             # the browser UI: ``web.app.main(argv) -> int``
+RESTART_DELAY_S, MAX_RESTARTS = 1.0, 20
+
+
+def stop_on_signals() -> threading.Event:
+    """An event set by SIGINT or SIGTERM (the nodes' shutdown path)."""
+    stop = threading.Event()
+
+    def handler(signum, frame):
+        stop.set()
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
+    return stop
+
+
+def say(node: str, text: str) -> None:
+    print(f"seiko {node}: {text}", file=sys.stderr, flush=True)
+
+
+RT_PRIORITY, NICE = 10, -10
+
+
+def _realtime_process(policy: str = "fifo") -> str:
+    """Make a 500 Hz node's process (and the Zenoh threads it starts later) preempt ordinary jobs.
+
+    ``fifo``: ``SCHED_FIFO`` priority 10 (the node sleeps between periods, so it cannot starve the
+    machine; Linux's RT throttling keeps 5 % for others anyway), falling back to ``nice`` −10, then
+    to nothing when not permitted; ``nice``; ``off``. Also a 0.5 ms GIL switch interval so a waking
+    loop thread waits less for the GIL. Returns what was obtained.
+    """
+    sys.setswitchinterval(0.0005)
+    if policy == "fifo":
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(RT_PRIORITY))
+            return f"SCHED_FIFO {RT_PRIORITY}"
+        except (OSError, AttributeError):
+            policy = "nice"
+    if policy == "nice":
+        try:
+            os.setpriority(os.PRIO_PROCESS, 0, NICE)
+            return f"nice {NICE}"
+        except OSError:
+            pass
+    return "normal priority"
+
+
+def _scenario(name):
+    if name is None:
+        return None
+    from server.scenario import load_scenario
+    return load_scenario(name)
+
+
+# --- one node per process ------------------------------------------------------------------------
+def cmd_bus(args) -> int:
+    from server.bus import Bus
+    stop = stop_on_signals()
+    endpoint = f"tcp/{args.host}:{args.port}"
+    bus = Bus("bus", args.prefix, listen=[endpoint])
+    say("bus", f"hub listening on {endpoint} (prefix {args.prefix})")
+    stop.wait()
+    bus.close()
+    return 0
+
+
+def cmd_robot(args) -> int:
+    from controller import load_robot
+    from server.bus import bus_from_args
+    from server.nodes.robot import RobotNode
+    priority = _realtime_process(args.realtime)
+    stop = stop_on_signals()
+    robot, scenario = load_robot(args.robot), _scenario(args.scenario)
+    bus = bus_from_args("robot", args)
+    node = RobotNode(bus, robot, scenario)
+    say("robot", f"simulating {robot.name} at {1 / robot.dt:.0f} Hz (epoch {node.epoch}, "
+                 f"scenario {scenario.name if scenario else None}, {priority})")
+    try:
+        status = node.run(stop)
+    finally:
+        node.close()
+        gc.unfreeze()                               # let the start-up objects be freed at exit
+    say("robot", f"stopped: {status['ticks']} ticks, {status['deadline_misses']} deadline misses, "
+                 f"{status['late_commands']} late commands")
+    return 0
+
+
+def cmd_control(args) -> int:
+    from controller import load_robot
+    from server.bus import bus_from_args
+    from server.nodes.control import ControlNode
+    priority = _realtime_process(args.realtime)
+    stop = stop_on_signals()
+    robot, scenario = load_robot(args.robot), _scenario(args.scenario)
+    bus = bus_from_args("control", args)
+    node = ControlNode(bus, robot, mode=args.controller, scenario=scenario)
+    say("control", f"{args.controller} controller waiting for {bus.keys.robot_sensors} ({priority})")
+    try:
+        node.run(stop)                              # closes the bus
+    finally:
+        bus.close()
+        gc.unfreeze()
+    say("control", f"stopped after {node.timing.n} ticks ({node.timing.misses} over 2 ms)")
+    return 0
+
+
+def cmd_recorder(args) -> int:
+    from controller import load_robot
+    from server.bus import bus_from_args
+    from server.nodes.recorder import RecorderNode, serve_viewer
+    stop = stop_on_signals()
+    robot = load_robot(args.robot)
+    bus = bus_from_args("recorder", args)
+    url = None
+    if args.rerun_serve:
+        url = serve_viewer(args.rerun_grpc_port, args.rerun_web_port)
+        say("recorder", f"Rerun web viewer http://127.0.0.1:{args.rerun_web_port} (gRPC {url})")
+    node = RecorderNode(bus, robot, args.recordings_dir, meshes=not args.no_meshes, serve_url=url)
+    if args.record is not None:
+        from server.nodes.recorder import LiveRecorder
+        from server.recording import Recorder
+        node.active = LiveRecorder(Recorder(args.record, robot, world=node._world(), meshes=not args.no_meshes,
+                                            recording_name=args.record.stem), args.record.stem, args.record)
+    say("recorder", f"recordings in {args.recordings_dir}/" + (f", recording to {args.record}" if args.record else ""))
+    try:
+        node.run(stop)
+    finally:
+        bus.close()
+    return 0
+
+
+def loopback(host: str) -> bool:
+    import ipaddress
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def api_token(args) -> str | None:
+    return args.api_token or os.environ.get("SEIKO_API_TOKEN") or None
+
+
+def cmd_api(args) -> int:
+    from server.cli import UsageError
+    token = api_token(args)
+    if not loopback(args.host) and not token:
+        raise UsageError(f"--host {args.host} is not a loopback address: writes would be open to the network; "
+                         f"give --api-token TOKEN or set SEIKO_API_TOKEN")
+    import uvicorn
+
+    from server.api import Bridge, create_app
+    from server.bus import bus_from_args
+    from server.scenario import RobotInfo
+    bus = bus_from_args("api", args)
+    app = create_app(Bridge(bus), robot=RobotInfo.from_config(args.robot), token=token,
+                     recordings_dir=args.recordings_dir)
+    say("api", f"http://{args.host}:{args.port}/api (OpenAPI: http://{args.host}:{args.port}/docs)"
+               + (", writes need the token" if token else ""))
+    try:
+        uvicorn.run(app, host=args.host, port=args.port, log_level="warning")
+    finally:
+        bus.close()
+    return 0
+
+
+def web_available() -> bool:
+    try:
+        return importlib.util.find_spec(WEB_HOOK) is not None
+    except ModuleNotFoundError:
+        return False
+
+
+def web_argv(args) -> list[str]:
+    """The arguments ``web.app.main`` receives (see docs/protocol.md, *Nodes*)."""
+    out = ["--host", args.host, "--port", str(args.port), "--prefix", args.prefix]
+    if args.zenoh_config is not None:
+        return out + ["--zenoh-config", str(args.zenoh_config)]
+    for ep in args.connect or []:
+        out += ["--connect", ep]
+    return out
+
+
+def cmd_web(args) -> int:
+    from server.cli import EXIT_USAGE
+    if not web_available():
+        say("web", f"the browser UI is not installed ({WEB_HOOK} is not importable)")
+        return EXIT_USAGE
+    module = importlib.import_module(WEB_HOOK)
+    return int(module.main(web_argv(args)) or 0)
+
+
+# --- seiko run -----------------------------------------------------------------------------------
+def _die_with_parent() -> None:
+    """In the child: SIGTERM when the supervisor dies (Linux ``prctl(PR_SET_PDEATHSIG)``)."""
+    try:
+        import ctypes
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)
+    except (OSError, AttributeError):
+        pass
+
+
+class Child:
+    def __init__(self, name: str, argv: list[str]):
+        self.name, self.argv = name, argv
+        self.proc: subprocess.Popen | None = None
+        self.restarts = 0
+        self.down_since: float | None = None
+
+    def start(self) -> None:
+        self.proc = subprocess.Popen([sys.executable, "-m", "server.cli", *self.argv], start_new_session=True,
+                                     preexec_fn=_die_with_parent)   # noqa: PLW1509 - only prctl, async-signal-safe
+        self.down_since = None
+
+
+def children(args, endpoint: str) -> list[Child]:
+    bus = ["--prefix", args.prefix, "--connect", endpoint]
+    scn = ["--scenario", args.scenario] if args.scenario else []
+    out = [Child("robot", ["robot", *bus, *scn]),
+           Child("control", ["control", *bus, *scn, "--controller", args.controller]),
+           Child("recorder", ["recorder", *bus, "--recordings-dir", str(args.recordings_dir)]
+                 + (["--record", str(args.record)] if args.record else [])
+                 + (["--rerun-serve", "--rerun-web-port", str(args.rerun_web_port)] if args.rerun_serve else [])),
+           Child("api", ["api", *bus, "--host", args.host, "--port", str(args.api_port),
+                         "--recordings-dir", str(args.recordings_dir)]
+                 + (["--api-token", api_token(args)] if api_token(args) else []))]
+    if web_available():
+        out.append(Child("web", ["web", *bus, "--host", args.host, "--port", str(args.web_port)]))
+    return out
+
+
+def cmd_run(args) -> int:
+    from server.bus import Bus
+    from server.cli import UsageError
+    if not loopback(args.host) and not api_token(args):
+        raise UsageError(f"--host {args.host} is not a loopback address: give --api-token TOKEN or set SEIKO_API_TOKEN")
+    if args.scenario:
+        _scenario(args.scenario)                    # refuse a bad scenario before starting anything
+    stop = stop_on_signals()
+    endpoint = f"tcp/127.0.0.1:{args.bus_port}"
+    hub = Bus("bus", args.prefix, listen=[endpoint]) if args.zenoh_config is None else None
+    if args.zenoh_config is not None:
+        endpoint = None
+    kids = children(args, endpoint or "")
+    if endpoint is None:                            # every child uses the configuration file instead
+        for c in kids:
+            i = c.argv.index("--connect")
+            c.argv[i:i + 2] = ["--zenoh-config", str(args.zenoh_config)]
+    for c in kids:
+        c.start()
+    host = args.host
+    print(f"SEIKO Teleop live service ({args.controller} controller"
+          + (f", scenario {args.scenario}" if args.scenario else "") + ")", flush=True)
+    print(f"  bus     {endpoint or args.zenoh_config} (prefix {args.prefix})", flush=True)
+    print(f"  api     http://{host}:{args.api_port}/api   (OpenAPI: http://{host}:{args.api_port}/docs)", flush=True)
+    if web_available():
+        print(f"  web     http://{host}:{args.web_port}", flush=True)
+    else:
+        print(f"  web     not installed ({WEB_HOOK} not importable)", flush=True)
+    if args.rerun_serve:
+        print(f"  rerun   http://127.0.0.1:{args.rerun_web_port}", flush=True)
+    print(f"  nodes   {', '.join(f'{c.name} (pid {c.proc.pid})' for c in kids)}; Ctrl-C stops all", flush=True)
+    try:
+        while not stop.wait(0.2):
+            for c in kids:
+                code = c.proc.poll()
+                if code is None:
+                    continue
+                if c.down_since is None:
+                    c.down_since = time.monotonic()
+                    say("run", f"{c.name} exited with code {code}"
+                        + ("" if args.no_restart or c.restarts >= MAX_RESTARTS else "; restarting"))
+                if not args.no_restart and c.restarts < MAX_RESTARTS \
+                        and time.monotonic() - c.down_since >= RESTART_DELAY_S:
+                    c.restarts += 1
+                    c.start()
+    finally:
+        for c in kids:
+            if c.proc.poll() is None:
+                c.proc.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + 5.0
+        for c in kids:
+            try:
+                c.proc.wait(max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                c.proc.kill()
+                c.proc.wait()
+        if hub is not None:
+            hub.close()
+    say("run", "stopped")
+    return 0
+
+

@@ -1,0 +1,212 @@
+"""Teleop commands (``P/control/command``): the scenario event models with a ``type``, the same rules.
+
+A command is one JSON object ``{"type": ..., <the fields of the scenario event>}``. It goes through
+
+1. the pydantic model of that event (:mod:`server.scenario`: ``Move``, ``Velocity``, ``Contact``,
+   ``Push``, ``ControllerSwitch``, ``sim.spec.Disturbance``), extra keys forbidden, finite numbers;
+2. :func:`server.scenario.check_scenario` on a one-event scenario whose initial contacts are the
+   live ones — the same robot rules as a scenario file (effector names, speed limits, push bounds,
+   no move of a contact, no push on a free effector);
+3. the Retargeter's own checks when :class:`server.pipeline.CommandDispatcher` applies it.
+
+A failure is a :class:`CommandRejected` naming the field (``push.normal_force``) and its ``kind``:
+``invalid`` (the command breaks a rule whatever the state: HTTP 422), ``refused`` (it conflicts
+with the current state, e.g. a push on a free effector: 409), ``unavailable`` (a node needed for it
+is not reachable: 503).
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
+
+from server.scenario import (
+    Contact,
+    ControllerSwitch,
+    Event,
+    Initial,
+    Move,
+    Positive,
+    Push,
+    RobotInfo,
+    Scenario,
+    Vec3,
+    Velocity,
+    check_scenario,
+)
+from sim.spec import Disturbance
+
+VELOCITY_DURATION = 0.2        # s, default life of a streamed twist (the Retargeter's velocity timeout)
+RECORDING_NAME = r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$"
+LIVE_MODES = ("seiko", "admittance", "open_loop")
+
+
+class CommandRejected(ValueError):
+    """A refused command: ``field`` (dotted path), ``message``, ``kind`` (see the module docstring)."""
+
+    def __init__(self, field: str, message: str, kind: str = "invalid"):
+        super().__init__(f"{field}: {message}" if field else message)
+        self.field, self.message, self.kind = field, message, kind
+
+
+class _Base(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+class MoveCommand(Move):
+    type: Literal["move"]
+
+
+class VelocityCommand(Velocity):
+    """A streamed twist; ``duration`` defaults to 0.2 s: send it again to keep moving."""
+
+    type: Literal["velocity"]
+    duration: Positive = VELOCITY_DURATION
+
+
+class ContactCommand(Contact):
+    type: Literal["contact"]
+
+
+class PushCommand(Push):
+    type: Literal["push"]
+
+
+class OverrideForceCommand(_Base):
+    """``forces``: effector → desired force (N, contact frame); ``{}`` clears every override."""
+
+    type: Literal["override_force"]
+    forces: dict[str, Vec3]
+
+
+class ControllerCommand(ControllerSwitch):
+    type: Literal["controller"]
+
+
+class DisturbanceCommand(Disturbance):
+    type: Literal["disturbance"]
+
+
+class ResetCommand(_Base):
+    """Restart the robot and the control stack, with a shipped scenario (its world, initial contacts
+    and events) or the current one."""
+
+    type: Literal["reset"]
+    scenario: str | None = None
+
+
+class RecordingCommand(_Base):
+    type: Literal["recording"]
+    action: Literal["start", "stop"]
+    name: Annotated[str, Field(pattern=RECORDING_NAME)] | None = None
+
+
+TeleopCommand = Annotated[MoveCommand | VelocityCommand | ContactCommand | PushCommand | OverrideForceCommand
+                          | ControllerCommand | DisturbanceCommand | ResetCommand | RecordingCommand,
+                          Field(discriminator="type")]
+COMMAND_TYPES = ("move", "velocity", "contact", "push", "override_force", "controller", "disturbance", "reset",
+                 "recording")
+RETARGETER_TYPES = ("move", "velocity", "contact", "push", "override_force", "controller")
+_ADAPTER = TypeAdapter(TeleopCommand)
+
+
+def field_path(loc) -> str:
+    """``("push", "normal_force")`` → ``push.normal_force``; list indices as ``[i]``."""
+    out = ""
+    for p in loc:
+        out += f"[{p}]" if isinstance(p, int) else (f".{p}" if out else str(p))
+    return out
+
+
+def error_message(err: dict) -> str:
+    kind = err["type"]
+    if kind == "extra_forbidden":
+        return "unknown key"
+    if kind == "missing":
+        return "required key missing"
+    if kind == "union_tag_not_found":
+        return f"missing key 'type' (one of: {', '.join(COMMAND_TYPES)})"
+    if kind == "union_tag_invalid":
+        tag = (err.get("ctx") or {}).get("tag")
+        return f"unknown command type {tag!r}; one of: {', '.join(COMMAND_TYPES)}"
+    msg = err["msg"].removeprefix("Value error, ")
+    if kind == "finite_number" or msg == "must be finite":
+        return f"must be a finite number (NaN or inf given): {err.get('input')!r}"
+    if "input" in err and not isinstance(err["input"], dict | list):
+        msg += f", got {err['input']!r}"
+    return msg
+
+
+def first_error(exc: ValidationError, prefix: tuple = ()) -> CommandRejected:
+    e = exc.errors()[0]
+    loc = tuple(e["loc"])
+    if e["type"] in ("union_tag_not_found", "union_tag_invalid"):
+        loc = ("type",)
+    return CommandRejected(field_path(prefix + loc), error_message(e))
+
+
+def parse_command(obj) -> BaseModel:
+    """Validate a decoded JSON command (a dict; ``protocol`` may be given and must be 1)."""
+    if not isinstance(obj, dict):
+        raise CommandRejected("", f"a command is a JSON object with a 'type', got {type(obj).__name__}")
+    obj = dict(obj)
+    version = obj.pop("protocol", 1)
+    if version != 1:
+        raise CommandRejected("protocol", f"this node speaks protocol 1, got {version!r}")
+    try:
+        return _ADAPTER.validate_python(obj)
+    except ValidationError as exc:
+        raise first_error(exc) from None
+
+
+def as_event(cmd: BaseModel) -> Event:
+    """The scenario event (``at = 0``) of a retargeter command, for the dispatcher and the checks."""
+    if cmd.type == "override_force":
+        return Event(at=0.0, override_force=dict(cmd.forces))
+    return Event(at=0.0, **{cmd.type: cmd})
+
+
+def _scenario_errors(event: Event, info: RobotInfo, enabled: set[str]) -> list[tuple[str, str]]:
+    scn = Scenario(name="live", duration=1.0, initial=Initial(contacts=sorted(enabled)), events=[event])
+    out = []
+    for field, message in check_scenario(scn, info):
+        if field.startswith("initial"):
+            continue                     # the live contact set is not the command's business
+        out.append((field.removeprefix("events[0]."), message.replace(" at t = 0.0 s", "")))
+    return out
+
+
+def check_rules(cmd: BaseModel, info: RobotInfo, enabled: set[str]) -> None:
+    """The scenario rules for a command given the contacts in contact now (``enabled``).
+
+    Raises :class:`CommandRejected`: ``invalid`` for what no state would allow (an unknown effector,
+    a speed above the limit, a force outside the bounds), ``refused`` for a conflict with the state.
+    """
+    if cmd.type == "controller" and cmd.mode not in LIVE_MODES:
+        raise CommandRejected("controller.mode", f"{cmd.mode!r} is the robot-less mode of the scenario runner; "
+                                                 f"the live service runs one of {', '.join(LIVE_MODES)}")
+    if cmd.type not in RETARGETER_TYPES or cmd.type == "controller":
+        return
+    event = as_event(cmd)
+    supports = {n for n, e in info.effectors.items() if e.support}
+    if cmd.type in ("move", "velocity"):
+        favourable = supports - {cmd.effector}
+    elif cmd.type == "push":
+        favourable = supports | {cmd.effector}
+    elif cmd.type == "override_force":
+        favourable = supports | set(cmd.forces)
+    else:
+        favourable = supports
+    static = _scenario_errors(event, info, favourable & set(info.effectors))
+    if static:
+        raise CommandRejected(*static[0], kind="invalid")
+    live = _scenario_errors(event, info, enabled)
+    if live:
+        raise CommandRejected(*live[0], kind="refused")
+
+
+def describe(cmd: BaseModel) -> str:
+    """One line for the events stream."""
+    fields = cmd.model_dump(exclude_none=True, exclude={"type"})
+    return f"{cmd.type} " + " ".join(f"{k}={v}" for k, v in fields.items())

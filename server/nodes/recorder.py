@@ -1,0 +1,252 @@
+"""The recorder node: the control state (``P/control/state``, 50 Hz) into Rerun ``.rrd`` files.
+
+It writes through :class:`server.recording.Recorder`, so a live recording has the entity paths of
+a scenario run (``contacts/<e>/force/desired``, ``effectors/<e>/position/target``…) plus
+``contacts/<e>/force/measured`` (N, contact frame), ``robot/base/truth`` (m, world, from
+``P/robot/truth``), ``timing/tick_ms`` and the ``events`` text log. Samples are at the state rate
+(50 Hz), on the ``sim_time`` timeline (the robot's time, s). Recordings go to ``--recordings-dir``
+(``out/recordings`` by default) as ``<name>.rrd``; start and stop through ``P/recorder/request``
+(the control node forwards the ``recording`` teleop command there).
+
+With ``--rerun-serve`` the node also serves Rerun's web viewer and streams the live state to it for
+as long as it runs (a second Recorder whose sink is the gRPC server instead of a file).
+
+Running in its own process keeps Rerun off the 500 Hz control loop.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import threading
+import time
+from collections import deque
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+import zenoh
+
+from server.bus import Bus, query_json, serve_queries
+from server.nodes.commands import RECORDING_NAME
+from server.protocol import PROTOCOL, error_reply, ok_reply
+from server.recording import Recorder, contact_force_path
+
+DEFAULT_DIR = Path("out/recordings")
+
+
+class _Contact:
+    def __init__(self, enabled: bool, rotation):
+        self.in_contact = enabled
+        self.rotation = np.asarray(rotation, float)
+
+
+class _State:
+    def __init__(self, q):
+        self.q = np.asarray(q, float)
+
+
+class StateView:
+    """The part of the Retargeter's interface that ``Recorder.log_retargeter`` reads, from one state message."""
+
+    def __init__(self, msg: dict):
+        self.msg = msg
+        self.contacts = {n: _Contact(c["enabled"], c["rotation"]) for n, c in msg["contacts"].items()}
+        self.state = _State(msg["q_desired"])
+
+    def desired_wrench(self, name: str) -> np.ndarray:
+        c = self.msg["contacts"][name]
+        return np.asarray(c["force_desired"] + (c.get("torque_desired") or []), float)
+
+    def _pose(self, name: str, which: str) -> pin.SE3:
+        e = self.msg["effectors"][name]
+        x, y, z, w = e[f"{which}_quaternion"]
+        return pin.SE3(pin.Quaternion(w, x, y, z).toRotationMatrix(), np.asarray(e[which], float))
+
+    def target_pose(self, name: str) -> pin.SE3:
+        return self._pose(name, "target")
+
+    def effector_pose(self, name: str) -> pin.SE3:
+        return self._pose(name, "desired")
+
+
+class LiveRecorder:
+    """One Recorder fed with state messages (and events, truth) on the recorder node's thread."""
+
+    def __init__(self, recorder: Recorder, name: str, path: Path | None):
+        self.recorder, self.name, self.path = recorder, name, path
+        self.samples, self.started = 0, time.time()
+        self._last_t = -1.0
+
+    def log_state(self, msg: dict) -> None:
+        t = msg.get("time")
+        if t is None or t <= self._last_t:            # before the robot's first frame, or a reset
+            return
+        self._last_t = t
+        view = StateView(msg)
+        solver = msg.get("solver") or {}
+        self.recorder.log_retargeter(t, view, solver.get("retargeting_ms"))
+        for name, c in msg["contacts"].items():
+            if c.get("force_measured") is not None:
+                self.recorder.scalars(contact_force_path(name, "measured"), t, c["force_measured"])
+        if solver.get("tick_ms") is not None:
+            self.recorder.scalars("timing/tick_ms", t, solver["tick_ms"])
+        self.samples += 1
+
+    def log_truth(self, msg: dict) -> None:
+        if msg.get("time") is not None and msg["time"] > 0 and self._last_t >= 0:
+            self.recorder.scalars("robot/base/truth", msg["time"], msg["base_position"])
+
+    def log_event(self, msg: dict) -> None:
+        t = msg.get("time") if msg.get("time") is not None else max(self._last_t, 0.0)
+        self.recorder.text("events", t, msg["text"], msg.get("level", "INFO"))
+
+    def describe(self) -> dict:
+        return {"name": self.name, "path": str(self.path) if self.path else None, "samples": self.samples,
+                "started": self.started}
+
+
+class RecorderNode:
+    """Subscribes to the state, truth and events; starts and stops file recordings on request."""
+
+    def __init__(self, bus: Bus, robot, directory: Path = DEFAULT_DIR, *, meshes: bool = True,
+                 serve_url: str | None = None):
+        self.bus, self.robot, self.keys = bus, robot, bus.keys
+        self.directory = Path(directory)
+        self.meshes = meshes
+        self.active: LiveRecorder | None = None
+        self.live: LiveRecorder | None = None
+        self.lock = threading.Lock()
+        self.inbox: deque = deque(maxlen=2000)
+        self.changed = threading.Event()
+        s = bus.session
+        self._subs = [s.declare_subscriber(k, lambda smp, kind=kind: self._queue(kind, smp))
+                      for kind, k in (("state", self.keys.control_state), ("truth", self.keys.robot_truth),
+                                      ("event", self.keys.control_events))]
+        self.pub_status = bus.json_publisher(self.keys.recorder_status)
+        self._servers = [serve_queries(s, self.keys.recorder_request, self._request, "recorder")]
+        if serve_url is not None:
+            self.live = LiveRecorder(self._make(None, serve_url), "live", None)
+
+    def _queue(self, kind: str, sample) -> None:        # Zenoh callback: copy only
+        self.inbox.append((kind, sample.payload.to_bytes()))
+
+    def _make(self, path: Path | None, serve_url: str | None = None) -> Recorder:
+        world = self._world()
+        if serve_url is None:
+            return Recorder(path, self.robot, world=world, meshes=self.meshes, recording_name=path.stem)
+        return served_recorder(self.robot, serve_url, world=world, meshes=self.meshes)
+
+    def _world(self) -> list:
+        from pydantic import TypeAdapter
+
+        from sim.spec import WorldObject
+        reply = self.bus.request(self.keys.robot_world, timeout=1.0)
+        objs = (reply or {}).get("world", [])
+        adapter = TypeAdapter(WorldObject)
+        return [adapter.validate_python(o) for o in objs]
+
+    # --- requests -------------------------------------------------------------------------------
+    def _request(self, query) -> dict:
+        try:
+            obj = query_json(query) or {}
+        except ValueError as exc:
+            return error_reply("", f"not JSON: {exc}")
+        if obj.get("protocol", PROTOCOL) != PROTOCOL:
+            return error_reply("protocol", f"this node speaks protocol {PROTOCOL}, got {obj.get('protocol')!r}")
+        action = obj.get("action", "status")
+        if action == "status":
+            return ok_reply("recording", self.status() or {})
+        if action == "start":
+            return self.start(obj.get("name"))
+        if action == "stop":
+            return self.stop()
+        return error_reply("recording.action", f"unknown action {action!r}; one of start, stop, status")
+
+    def start(self, name: str | None) -> dict:
+        name = name or time.strftime("live-%Y%m%d-%H%M%S")
+        if not re.match(RECORDING_NAME, name):
+            return error_reply("recording.name", f"must match {RECORDING_NAME}", command="recording")
+        name = name.removesuffix(".rrd")
+        path = self.directory / f"{name}.rrd"
+        with self.lock:
+            if self.active is not None:
+                return error_reply("recording.action", f"already recording {self.active.name!r}; stop it first",
+                                   "refused", "recording")
+            if path.exists():
+                return error_reply("recording.name", f"{path.name} exists", "refused", "recording")
+            self.active = LiveRecorder(self._make(path), name, path)
+        self._publish_status()
+        return ok_reply("recording", self.active.describe())
+
+    def stop(self) -> dict:
+        with self.lock:
+            rec, self.active = self.active, None
+        if rec is None:
+            return error_reply("recording.action", "not recording", "refused", "recording")
+        rec.recorder.close()
+        self._publish_status()
+        return ok_reply("recording", {**rec.describe(), "bytes": rec.path.stat().st_size})
+
+    def status(self) -> dict | None:
+        rec = self.active
+        return None if rec is None else {"protocol": PROTOCOL, "recording": True, **rec.describe()}
+
+    def _publish_status(self) -> None:
+        Bus.put_json(self.pub_status, self.status() or {"protocol": PROTOCOL, "recording": False})
+
+    # --- loop -----------------------------------------------------------------------------------
+    def run(self, stop: threading.Event) -> None:
+        next_status = 0.0
+        while not stop.is_set():
+            if not self.inbox:
+                time.sleep(0.005)
+            while self.inbox:
+                kind, raw = self.inbox.popleft()
+                msg = json.loads(raw)
+                with self.lock:
+                    for rec in (self.active, self.live):
+                        if rec is not None:
+                            getattr(rec, f"log_{kind}")(msg)
+            if time.monotonic() >= next_status:
+                next_status = time.monotonic() + 1.0
+                try:
+                    self._publish_status()
+                except zenoh.ZError:
+                    return
+        with self.lock:
+            for rec in (self.active, self.live):
+                if rec is not None:
+                    rec.recorder.close()
+            self.active = None
+
+
+def served_recorder(robot, url: str, **kwargs) -> Recorder:
+    """A :class:`Recorder` whose stream goes to the Rerun gRPC server at ``url`` instead of a file.
+
+    ``Recorder`` opens its stream with ``save(path)``; the stream's ``save`` is replaced before the
+    Recorder uses it, so everything it logs (blueprint, meshes, world) reaches the viewer.
+    """
+    import rerun as rr
+
+    original = rr.RecordingStream
+
+    class _Stream(original):
+        def save(self, path, default_blueprint=None):  # noqa: ARG002 - the file is replaced by the server
+            self.set_sinks(rr.GrpcSink(url), default_blueprint=default_blueprint)
+
+    rr.RecordingStream = _Stream
+    try:
+        return Recorder(Path("unused.rrd"), robot, recording_name="live", **kwargs)
+    finally:
+        rr.RecordingStream = original
+
+
+def serve_viewer(grpc_port: int, web_port: int) -> str:
+    """Start Rerun's gRPC server and web viewer in this process; returns the gRPC URL."""
+    import rerun as rr
+
+    holder = rr.RecordingStream("seiko_teleop_server")
+    url = rr.serve_grpc(grpc_port=grpc_port, recording=holder)
+    rr.serve_web_viewer(web_port=web_port, open_browser=False, connect_to=url)
+    return url

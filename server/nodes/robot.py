@@ -1,0 +1,281 @@
+"""The robot node: ``sim.Simulation`` paced to wall-clock time at 500 Hz on the bus.
+
+Each period ``k`` (``dt`` = 2 ms, deadline ``t0 + (k+1)·dt``): take the newest joint command frame
+(``P/robot/commands``) if it belongs to this robot's ``epoch``; advance the simulation one control
+period; publish the sensor frame ``k`` (``P/robot/sensors``); sleep until the next deadline. A tick
+whose work ends after its deadline is a *deadline miss*; a period that starts without the command
+answering the previous sensor frame is a *late command* (the control loop missed its deadline).
+With no command for 50 ms the servos keep the last command and the node reports ``holding``.
+
+A hardware driver replaces this module by serving the same keys (``docs/protocol.md``).
+"""
+
+from __future__ import annotations
+
+import gc
+import random
+import threading
+import time
+from collections import deque
+
+import numpy as np
+import zenoh
+
+from server.bus import Bus, query_json, serve_queries
+from server.protocol import (
+    COMMAND_MAGIC,
+    FLAG_FELL,
+    FLAG_HOLDING,
+    LINK_TIMEOUT_S,
+    PROTOCOL,
+    SENSOR_MAGIC,
+    FrameError,
+    FrameWriter,
+    SensorLayout,
+    error_reply,
+    floats,
+    ok_reply,
+    read_frame,
+)
+
+TRUTH_EVERY = 10          # ticks between P/robot/truth messages (50 Hz)
+STATUS_EVERY = 50         # ticks between P/robot/status messages (10 Hz)
+RESYNC_PERIODS = 25       # behind by more than this many periods: restart the schedule (s lost, counted)
+
+
+class TickStats:
+    """Rolling timings of the last ``size`` ticks (ms)."""
+
+    def __init__(self, size: int = 5000):
+        self.work = np.zeros(size)
+        self.jitter = np.zeros(size)
+        self.n = 0
+
+    def add(self, work_ms: float, jitter_ms: float) -> None:
+        i = self.n % len(self.work)
+        self.work[i], self.jitter[i] = work_ms, jitter_ms
+        self.n += 1
+
+    def summary(self) -> dict:
+        m = min(self.n, len(self.work))
+        if m == 0:
+            return {"work_ms_p50": None, "work_ms_p99": None, "jitter_ms_p99": None}
+        w, j = self.work[:m], self.jitter[:m]
+        return {"work_ms_p50": float(np.median(w)), "work_ms_p99": float(np.percentile(w, 99)),
+                "jitter_ms_p99": float(np.percentile(j, 99))}
+
+
+def make_simulation(robot, scenario=None):
+    """A :class:`sim.Simulation` with the scenario's world and model error, reset to ``q_default``."""
+    from sim import Simulation
+
+    world = list(scenario.world) if scenario is not None else []
+    error = scenario.model_error if scenario is not None else None
+    return Simulation(robot, world=world, model_error=error)
+
+
+class RobotNode:
+    """The simulated robot on the bus. ``run(stop)`` loops until the ``threading.Event`` is set."""
+
+    def __init__(self, bus: Bus, robot, scenario=None, *, stale_after: float = LINK_TIMEOUT_S):
+        self.bus, self.robot, self.scenario = bus, robot, scenario
+        self.keys = bus.keys
+        self.dt = robot.dt
+        self.stale_after = stale_after
+        self.layout = SensorLayout.from_robot(robot)
+        self.sensor_frame = FrameWriter(SENSOR_MAGIC, self.layout.values)
+        self.sim = make_simulation(robot, scenario)
+        self.epoch = random.randrange(1, 2**31)
+        self.seq = 0
+        self._ops: deque = deque()
+        self.stats = TickStats()
+        self.deadline_misses = self.late_commands = self.commands_received = self.resyncs = 0
+        self.ticks = 0
+        self.last_command_time = None       # time.monotonic() of the newest accepted command
+        self.last_command_seq = -1
+        self.holding = True
+        self.fell = False                   # from the last truth message (50 Hz)
+        self._restart = False
+        s = bus.session
+        self.pub_sensors = bus.frame_publisher(self.keys.robot_sensors)
+        self.pub_truth = bus.json_publisher(self.keys.robot_truth)
+        self.pub_status = bus.json_publisher(self.keys.robot_status)
+        self.sub_commands = s.declare_subscriber(self.keys.robot_commands, zenoh.handlers.RingChannel(1))
+        self._servers = [serve_queries(s, self.keys.robot_info, lambda q: self.info(), "robot info"),
+                         serve_queries(s, self.keys.robot_world, lambda q: self.world(), "robot world"),
+                         serve_queries(s, self.keys.robot_request, self._request, "robot request")]
+
+    # --- descriptions ---------------------------------------------------------------------
+    def info(self) -> dict:
+        r = self.robot
+        return {"protocol": PROTOCOL, "robot": r.name, "joint_names": list(r.joint_names),
+                "effectors": [{"name": n, "kind": e.kind, "size": e.size, "support": e.support,
+                               "normal_force": [e.normal_force_min, e.normal_force_max]}
+                              for n, e in r.effectors.items()],
+                "sensor_layout": self.layout.describe(), "control_dt": self.dt, "epoch": self.epoch,
+                "scenario": self.scenario.name if self.scenario is not None else None}
+
+    def world(self) -> dict:
+        objs = [o.model_dump(mode="json") for o in (self.scenario.world if self.scenario is not None else [])]
+        return {"protocol": PROTOCOL, "world": objs}
+
+    def status(self) -> dict:
+        age = None if self.last_command_time is None else time.monotonic() - self.last_command_time
+        gt = self.sim.ground_truth()
+        return {"protocol": PROTOCOL, "state": "holding" if self.holding else "running", "time": self.sim.time,
+                "epoch": self.epoch, "seq": self.seq, "command_age_s": age, "ticks": self.ticks,
+                "deadline_misses": self.deadline_misses, "late_commands": self.late_commands,
+                "commands_received": self.commands_received, "resyncs": self.resyncs, "fell": gt.fell,
+                **self.stats.summary()}
+
+    # --- requests (queryable thread): validated here, executed by the loop between ticks ---
+    def _request(self, query) -> dict:
+        try:
+            obj = query_json(query)
+        except ValueError as exc:
+            return error_reply("", f"not JSON: {exc}")
+        if not isinstance(obj, dict):
+            return error_reply("type", "a JSON object with a 'type' (disturbance, reset) is required")
+        if obj.get("protocol", PROTOCOL) != PROTOCOL:
+            return error_reply("protocol", f"this node speaks protocol {PROTOCOL}, got {obj.get('protocol')!r}")
+        kind = obj.get("type")
+        body = {k: v for k, v in obj.items() if k not in ("type", "protocol")}
+        if kind == "disturbance":
+            from pydantic import ValidationError
+
+            from sim.spec import Disturbance
+            try:
+                d = Disturbance.model_validate(body)
+                self.sim.resolve_body(d.body)
+            except ValidationError as exc:
+                e = exc.errors()[0]
+                field = ".".join(str(p) for p in ("disturbance", *e["loc"]))
+                return error_reply(field, e["msg"].removeprefix("Value error, "), command=kind)
+            except ValueError as exc:
+                return error_reply("disturbance.body", str(exc), command=kind)
+            return self._run_op(lambda: self.sim.apply_disturbance(d), kind, {"body": d.body})
+        if kind == "reset":
+            scenario = body.get("scenario", self.scenario)
+            if isinstance(scenario, str):
+                from server.scenario import ScenarioError, load_scenario
+                try:
+                    scenario = load_scenario(scenario)
+                except ScenarioError as exc:
+                    return error_reply("reset.scenario", str(exc), command=kind)
+            sim = make_simulation(self.robot, scenario)     # built here, swapped in by the loop
+
+            def swap():
+                self.sim, self.scenario = sim, scenario
+                self.epoch = (self.epoch % (2**31 - 1)) + 1
+                self.seq, self._restart, self.fell = 0, True, False
+                self.last_command_time, self.last_command_seq = None, -1
+            return self._run_op(swap, kind, {"scenario": getattr(scenario, "name", None)})
+        return error_reply("type", f"unknown request {kind!r}; one of: disturbance, reset", command=kind)
+
+    def _run_op(self, fn, kind: str, result: dict, timeout: float = 2.0) -> dict:
+        done, box = threading.Event(), {}
+        self._ops.append((fn, done, box))
+        if not done.wait(timeout):
+            return error_reply("", "the robot loop did not run the request in time", "unavailable", kind)
+        if "error" in box:
+            return error_reply("", box["error"], "invalid", kind)
+        return ok_reply(kind, {**result, "epoch": self.epoch})
+
+    def _run_ops(self) -> None:
+        while self._ops:
+            fn, done, box = self._ops.popleft()
+            try:
+                fn()
+            except Exception as exc:  # noqa: BLE001 - reported to the requester
+                box["error"] = f"{type(exc).__name__}: {exc}"
+            done.set()
+
+    # --- the loop -------------------------------------------------------------------------
+    def _take_command(self, now: float) -> None:
+        sample = self.sub_commands.try_recv()
+        if sample is not None:
+            try:
+                frame = read_frame(sample.payload.to_bytes(), COMMAND_MAGIC, self.robot.n)
+            except FrameError:
+                frame = None
+            if frame is not None and frame.epoch == self.epoch and np.all(np.isfinite(frame.values)):
+                self.sim.set_joint_commands(frame.values)
+                self.last_command_time, self.commands_received = now, self.commands_received + 1
+                if not self.holding and frame.seq != self.seq - 1:
+                    self.late_commands += 1
+                self.last_command_seq = frame.seq
+            elif not self.holding:
+                self.late_commands += 1
+        elif not self.holding:
+            self.late_commands += 1
+        holding = self.last_command_time is None or now - self.last_command_time > self.stale_after
+        if holding != self.holding:
+            self.holding = holding
+            Bus.put_json(self.pub_status, self.status())
+
+    def _publish_sensors(self) -> None:
+        r = self.sim.read_sensors()
+        v, sl = self.sensor_frame.values, self.layout.slices
+        v[sl["joint_positions"]] = r.joint_positions
+        v[sl["joint_velocities"]] = r.joint_velocities
+        v[sl["joint_torques"]] = r.joint_torques
+        for name, _ in self.layout.effectors:
+            v[sl[f"wrench.{name}"]] = r.wrenches[name]
+        v[sl["imu_quaternion"]] = r.imu_quaternion
+        v[sl["imu_angular_velocity"]] = r.imu_angular_velocity
+        flags = (FLAG_HOLDING if self.holding else 0) | (FLAG_FELL if self.fell else 0)
+        self.pub_sensors.put(self.sensor_frame.pack(self.seq, self.epoch, flags, r.time))
+        self.seq += 1
+
+    def truth(self) -> dict:
+        gt = self.sim.ground_truth()
+        self.fell = gt.fell
+        return {"protocol": PROTOCOL, "time": gt.time, "epoch": self.epoch,
+                "base_position": floats(gt.base_position), "base_quaternion": floats(gt.base_quaternion),
+                "com": floats(gt.com), "fell": gt.fell, "fall_time": gt.fall_time, "fall_reason": gt.fall_reason,
+                "min_base_height": gt.min_base_height, "q": floats(self.sim.q_pinocchio())}
+
+    def run(self, stop: threading.Event, duration: float | None = None) -> dict:
+        """Step in real time until ``stop`` is set (or ``duration`` wall seconds); returns the status."""
+        dt, clock = self.dt, time.perf_counter
+        t0 = clock()
+        end = None if duration is None else t0 + duration
+        k = 0
+        Bus.put_json(self.pub_status, self.status())
+        gc.freeze()            # a full collection of the start-up objects costs 150 ms: exempt them
+        while not stop.is_set() and (end is None or clock() < end):
+            start = clock()
+            if self._ops:
+                self._run_ops()
+                if self._restart:                 # a reset swapped the simulation: new schedule
+                    gc.freeze()
+                    self._restart, t0, k, start = False, clock(), 0, clock()
+                    self.holding = True
+            self._take_command(time.monotonic())
+            self.sim.step()
+            self._publish_sensors()
+            self.ticks += 1
+            if self.ticks % TRUTH_EVERY == 0:
+                Bus.put_json(self.pub_truth, self.truth())
+            if self.ticks % STATUS_EVERY == 0:
+                Bus.put_json(self.pub_status, self.status())
+            done = clock()
+            deadline = t0 + (k + 1) * dt
+            self.stats.add((done - start) * 1e3, (start - (t0 + k * dt)) * 1e3)
+            if done > deadline:
+                self.deadline_misses += 1
+            k += 1
+            if done - deadline > RESYNC_PERIODS * dt:    # far behind (machine stalled): do not catch up
+                self.resyncs += 1
+                t0, k = done, 0
+                continue
+            pause = t0 + k * dt - clock()
+            if pause > 0:
+                time.sleep(pause)
+        return self.status()
+
+    def close(self) -> None:
+        """Close the bus and join the queryable threads."""
+        self.bus.close()
+        for th in self._servers:
+            th.join(1.0)

@@ -1,0 +1,118 @@
+"""The control state message ``P/control/state`` (JSON, 50 Hz and after every accepted command).
+
+:func:`snapshot` copies what the message needs out of a :class:`controller.pipeline.ControlPipeline`
+(numpy copies only, called under the control node's lock, ≈ 50 µs); :func:`message` turns a
+snapshot into the JSON-ready dict outside the lock. Units: N, N·m, m, rad, s, ms; contact forces in
+the contact frame (sole frame for feet, the world-fixed contact frame ``rotation`` for hands);
+positions in the world frame; quaternions ``xyzw``.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+
+from controller.geometry import matrix_to_quat_xyzw
+from server.protocol import PROTOCOL, floats
+
+STATS_WINDOW = 30000        # ticks kept for the timing statistics (60 s at 500 Hz)
+SATURATION_M = 0.01         # target–desired distance above which an effector is reported saturated
+
+
+def _cop(w: np.ndarray) -> list | None:
+    """Centre of pressure ``[−τy/fz, τx/fz]`` (m, sole frame) of a plane wrench, None when unloaded."""
+    fz = float(w[2])
+    return [float(-w[4] / fz), float(w[3] / fz)] if fz > 1.0 else None
+
+
+def snapshot(pipeline, measured: np.ndarray | None, joints: np.ndarray | None, torques: np.ndarray | None,
+             imu: np.ndarray | None) -> dict:
+    """Copies of the pipeline's desired state and the measured wrenches (``measured``: the stacked
+    contact-frame wrench, robot effector order, or None before the first sensor frame)."""
+    rt, robot = pipeline.retargeter, pipeline.robot
+    contacts, effectors = {}, {}
+    slices = robot.wrench_slices()
+    for name, e in robot.effectors.items():
+        s = rt.contacts[name]
+        contacts[name] = {"kind": e.kind, "phase": s.phase.value, "enabled": bool(s.in_contact),
+                          "desired": rt.desired_wrench(name).copy(),
+                          "measured": None if measured is None else measured[slices[name]].copy(),
+                          "push_force": s.push_force,
+                          "override": None if name not in rt.overrides else rt.overrides[name].copy(),
+                          "rotation": np.array(s.rotation)}
+        target, desired = rt.target_pose(name), rt.effector_pose(name)
+        effectors[name] = {"target": target.translation.copy(), "target_R": target.rotation.copy(),
+                           "desired": desired.translation.copy(), "desired_R": desired.rotation.copy()}
+    return {"contacts": contacts, "effectors": effectors, "q_desired": rt.state.q.copy(),
+            "command": np.array(pipeline.command), "joints": None if joints is None else joints.copy(),
+            "torques": None if torques is None else torques.copy(), "imu": None if imu is None else imu.copy(),
+            "effort": robot.effort_limit, "mode": pipeline.mode}
+
+
+def message(snap: dict, **extra) -> dict:
+    """The JSON-ready state: the snapshot's contacts and effectors plus ``extra`` top-level keys
+    (``time``, ``robot_link``, ``solver``, ``recording``… supplied by the control node)."""
+    contacts = {}
+    for name, c in snap["contacts"].items():
+        d, m = c["desired"], c["measured"]
+        entry = {"phase": c["phase"], "enabled": c["enabled"], "force_desired": floats(d[:3]),
+                 "force_measured": None if m is None else floats(m[:3])}
+        if c["kind"] == "plane":
+            entry.update(torque_desired=floats(d[3:6]), torque_measured=None if m is None else floats(m[3:6]),
+                         cop_desired=_cop(d), cop_measured=None if m is None else _cop(m))
+        entry.update(push_force=c["push_force"],
+                     override_force=None if c["override"] is None else floats(c["override"]),
+                     rotation=floats(c["rotation"]))
+        contacts[name] = entry
+    effectors = {}
+    for name, e in snap["effectors"].items():
+        gap = float(np.linalg.norm(e["target"] - e["desired"]))
+        effectors[name] = {"target": floats(e["target"]),
+                           "target_quaternion": floats(matrix_to_quat_xyzw(e["target_R"])),
+                           "desired": floats(e["desired"]),
+                           "desired_quaternion": floats(matrix_to_quat_xyzw(e["desired_R"])),
+                           "tracking_error": gap, "saturated": gap > SATURATION_M}
+    torques = snap["torques"]
+    out = {"protocol": PROTOCOL, "mode": snap["mode"], **{k: v for k, v in extra.items() if k != "solver"},
+           "contacts": contacts, "effectors": effectors, "q_desired": floats(snap["q_desired"]),
+           "joint_command": floats(snap["command"]),
+           "joints_measured": None if snap["joints"] is None else floats(snap["joints"]),
+           "imu_quaternion": None if snap["imu"] is None else floats(snap["imu"]),
+           "torque_ratio": None if torques is None else floats(np.abs(torques) / snap["effort"])}
+    if "solver" in extra:
+        out["solver"] = extra["solver"]
+    return out
+
+
+class Timing:
+    """Rolling per-tick timings (ms) and counters of the control loop."""
+
+    def __init__(self, dt: float):
+        self.dt_ms = dt * 1e3
+        self.tick = np.zeros(STATS_WINDOW)       # ControlPipeline.tick
+        self.loop = np.zeros(STATS_WINDOW)       # frame received → command published
+        self.retargeting = np.zeros(STATS_WINDOW)
+        self.n = self.misses = 0
+        self.arrivals: deque = deque(maxlen=501)
+
+    def add(self, tick_ms: float, loop_ms: float, retargeting_ms: float) -> None:
+        i = self.n % STATS_WINDOW
+        self.tick[i], self.loop[i], self.retargeting[i] = tick_ms, loop_ms, retargeting_ms
+        self.n += 1
+        if loop_ms > self.dt_ms:
+            self.misses += 1
+
+    def summary(self, last: int | None = None) -> dict:
+        m = min(self.n, STATS_WINDOW if last is None else last)
+        if m == 0:
+            return {"ticks": 0}
+        idx = (np.arange(self.n - m, self.n) % STATS_WINDOW)
+        t, lp, r = self.tick[idx], self.loop[idx], self.retargeting[idx]
+        span = self.arrivals[-1] - self.arrivals[0] if len(self.arrivals) > 1 else 0.0
+        return {"ticks": self.n, "deadline_misses": self.misses, "window": m,
+                "tick_ms_p50": float(np.median(t)), "tick_ms_p99": float(np.percentile(t, 99)),
+                "tick_ms_max": float(t.max()), "loop_ms_p50": float(np.median(lp)),
+                "loop_ms_p99": float(np.percentile(lp, 99)), "retargeting_ms_p50": float(np.median(r)),
+                "retargeting_ms_p99": float(np.percentile(r, 99)),
+                "tick_hz": (len(self.arrivals) - 1) / span if span > 0 else None}

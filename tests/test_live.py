@@ -1,0 +1,244 @@
+"""The live service as real processes on loopback: robot, control, recorder and API nodes on a hub.
+
+Each test asserts numbers or named errors. The weight seen by the two ankle sensors is the robot's
+weight minus the two feet below them: 9.81 × (90.272 − 2 × 1.605) = 854.09 N (sim/README.md).
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import time
+
+import numpy as np
+import pytest
+import zenoh
+
+from server.nodes.harness import LocalStack, free_port
+
+pytestmark = pytest.mark.timeout(300)
+
+WEIGHT_ABOVE_SENSORS = 854.09       # N
+FEET = ("left_foot", "right_foot")
+
+
+class Collector:
+    """Every sample of some keys, decoded later (the callback only copies)."""
+
+    def __init__(self, bus, *keys):
+        self.samples: dict[str, list] = {k: [] for k in keys}
+        self._subs = [bus.session.declare_subscriber(k, lambda s, k=k: self.samples[k].append(
+            (time.monotonic(), s.payload.to_bytes()))) for k in keys]
+
+    def json(self, key: str) -> list[dict]:
+        return [json.loads(raw) for _, raw in self.samples[key]]
+
+    def close(self):
+        for s in self._subs:
+            s.undeclare()
+
+
+def collect(bus, seconds: float, *keys) -> Collector:
+    c = Collector(bus, *keys)
+    time.sleep(seconds)
+    c.close()
+    return c
+
+
+def feet_force(state: dict) -> float:
+    return sum(state["contacts"][n]["force_measured"][2] for n in FEET)
+
+
+def settled(state: dict) -> bool:
+    """Standing, 1.5 s after the robot's (re)start (the first 0.1 s are the drop onto the soles)."""
+    return state["time"] is not None and state["time"] > 1.5 and standing(state)
+
+
+def assert_standing(states: list[dict], truth: list[dict], seconds: float) -> None:
+    """Both feet enabled and carrying the weight within 2 % in every state, the base height within
+    1 cm, no fall; at least 25 Hz of states (50 Hz nominal: the shared machine stalls) and the robot
+    link up in ≥ 80 % of them (a stall > 50 ms is reported as a loss, as it should be)."""
+    assert len(states) >= 25 * seconds, f"{len(states)} states in {seconds} s"
+    assert len(truth) >= 20 * seconds, f"{len(truth)} truth messages in {seconds} s"
+    forces = np.array([feet_force(s) for s in states])
+    assert all(s["contacts"][n]["enabled"] and s["contacts"][n]["phase"] == "enabled" for s in states for n in FEET)
+    assert np.all(np.abs(forces - WEIGHT_ABOVE_SENSORS) < 0.02 * WEIGHT_ABOVE_SENSORS), \
+        f"feet force {forces.min():.1f}..{forces.max():.1f} N vs {WEIGHT_ABOVE_SENSORS} N"
+    z = np.array([t["base_position"][2] for t in truth])
+    assert z.max() - z.min() < 0.01, f"base height range {1e3 * (z.max() - z.min()):.1f} mm"
+    assert not any(t["fell"] for t in truth)
+    ok = np.mean([s["robot_link"] == "ok" for s in states])
+    assert ok >= 0.8, f"robot link ok in {100 * ok:.0f} % of the states"
+
+
+def standing(state: dict) -> bool:
+    return (state["robot_link"] == "ok" and all(state["contacts"][n]["enabled"] for n in FEET)
+            and state["contacts"]["left_foot"]["force_measured"] is not None
+            and abs(feet_force(state) - WEIGHT_ABOVE_SENSORS) < 0.02 * WEIGHT_ABOVE_SENSORS)
+
+
+@pytest.fixture(scope="module")
+def stack(tmp_path_factory):
+    with LocalStack(tmp_path_factory.mktemp("live")) as st:
+        st.api_port = free_port()
+        st.recordings = tmp_path_factory.mktemp("recordings")
+        st.start("robot")
+        st.start("control")
+        st.start("recorder", "--recordings-dir", str(st.recordings), "--no-meshes")
+        st.start("api", "--port", str(st.api_port), "--recordings-dir", str(st.recordings))
+        yield st
+
+
+@pytest.fixture(scope="module")
+def bus(stack):
+    with stack.client() as b:
+        stack.wait_state(b, settled, timeout=60)
+        yield b
+
+
+def plain_command(endpoint: str, prefix: str, payload: bytes, timeout: float = 5.0) -> dict:
+    """Send one JSON command with nothing but ``zenoh.open`` (what any client would do)."""
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"client"')
+    conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    with zenoh.open(conf) as session:
+        replies = list(session.get(f"{prefix}/control/command", payload=payload, timeout=timeout))
+    assert len(replies) == 1, f"expected one reply, got {len(replies)}"
+    return json.loads(replies[0].ok.payload.to_bytes())
+
+
+def command(bus, obj: dict) -> dict:
+    reply = bus.request(bus.keys.control_command, obj, timeout=5.0)
+    assert reply is not None, "the control node did not answer"
+    return reply
+
+
+def test_standing_steady_state_for_10_s(stack, bus):
+    c = collect(bus, 10.0, bus.keys.control_state, bus.keys.robot_truth)
+    states, truth = c.json(bus.keys.control_state), c.json(bus.keys.robot_truth)
+    assert_standing(states, truth, 10.0)
+    assert states[-1]["solver"]["controller"] == "solved" and states[-1]["mode"] == "seiko"
+    assert states[-1]["solver"]["tick_hz"] > 100, states[-1]["solver"]
+
+
+def test_plain_zenoh_command_moves_the_retargeted_target(stack, bus):
+    before = stack.wait_state(bus)["effectors"]["left_hand"]["desired"]
+    delta = [0.05, 0.0, 0.04]
+    reply = plain_command(stack.endpoint, stack.prefix, json.dumps(
+        {"type": "move", "effector": "left_hand", "delta": delta, "speed": 0.05}).encode())
+    assert reply["ok"] is True and reply["type"] == "move" and reply["protocol"] == 1
+    goal = np.add(before, delta)
+    state = stack.wait_state(bus, lambda s: np.linalg.norm(np.subtract(s["effectors"]["left_hand"]["desired"], goal))
+                             < 0.01, timeout=8.0)
+    moved = np.subtract(state["effectors"]["left_hand"]["desired"], before)
+    assert np.allclose(moved, delta, atol=0.01), moved
+    assert abs(feet_force(state) - WEIGHT_ABOVE_SENSORS) < 0.02 * WEIGHT_ABOVE_SENSORS, feet_force(state)
+    back = command(bus, {"type": "move", "effector": "left_hand", "delta": [-d for d in delta], "speed": 0.1})
+    assert back["ok"]
+
+
+def test_refusals_name_the_field(stack, bus):
+    r = command(bus, {"type": "push", "effector": "left_hand", "normal_force": 30.0})
+    assert not r["ok"] and r["error"]["field"] == "push.effector" and r["error"]["kind"] == "refused"
+    assert "not an enabled contact" in r["error"]["message"]
+    r = plain_command(stack.endpoint, stack.prefix, b'{"type": "move", "effector": "left_hand", "delta": [0, NaN, 0]}')
+    assert not r["ok"] and r["error"]["field"] == "move.delta[1]" and "finite" in r["error"]["message"]
+    r = command(bus, {"type": "push", "effector": "left_foot", "normal_force": 5000.0})
+    assert r["error"] == {"field": "push.normal_force", "kind": "invalid",
+                          "message": "5000.0 N is outside left_foot's bounds [100.0, 1000.0] N"}
+    r = command(bus, {"type": "contact", "effector": "left_foot", "enabled": True, "extra": 1})
+    assert r["error"]["field"] == "contact.extra" and r["error"]["message"] == "unknown key"
+    r = command(bus, {"type": "warp"})
+    assert r["error"]["field"] == "type"
+    r = command(bus, {"type": "disturbance", "body": "tail", "force": [1, 0, 0], "duration": 0.1})
+    assert r["error"]["field"] == "disturbance.body" and "tail" in r["error"]["message"]
+    r = command(bus, {"type": "move", "effector": "left_hand", "delta": [0, 0, 0.01], "protocol": 2})
+    assert r["error"]["field"] == "protocol"
+
+
+def test_disturbance_is_applied_by_the_robot_and_it_stays_up(stack, bus):
+    r = command(bus, {"type": "disturbance", "body": "torso", "force": [40.0, 0.0, 0.0], "duration": 0.2})
+    assert r["ok"] and r["result"]["body"] == "torso"
+    c = collect(bus, 3.0, bus.keys.robot_truth)
+    assert not any(t["fell"] for t in c.json(bus.keys.robot_truth))
+    assert standing(stack.wait_state(bus, standing, timeout=5.0))
+
+
+def test_recording_start_stop_writes_the_runner_entities(stack, bus):
+    r = command(bus, {"type": "recording", "action": "start", "name": "live_test"})
+    assert r["ok"], r
+    state = stack.wait_state(bus, lambda s: s["recording"] and s["recording"].get("name") == "live_test", 5.0)
+    assert state["recording"]["recording"] is True
+    time.sleep(2.0)
+    again = command(bus, {"type": "recording", "action": "start", "name": "other"})
+    assert again["error"]["kind"] == "refused" and again["error"]["field"] == "recording.action"
+    r = command(bus, {"type": "recording", "action": "stop"})
+    assert r["ok"] and r["result"]["samples"] >= 80 and r["result"]["bytes"] > 10_000, r
+    path = stack.recordings / "live_test.rrd"
+    from server.recording import RecordingReader
+    with RecordingReader(path) as rec:
+        cols = set(rec.columns())
+    for entity in ("/contacts/left_foot/force/desired", "/contacts/left_foot/force/measured",
+                   "/effectors/left_hand/position/target", "/robot/base/position", "/contacts/right_foot/enabled"):
+        assert f"{entity}:Scalars:scalars" in cols, entity
+
+
+def test_killing_the_api_leaves_the_robot_standing(stack, bus):
+    assert "api" in bus.alive()
+    stack.stop("api", signal.SIGKILL)
+    c = collect(bus, 3.0, bus.keys.control_state, bus.keys.robot_truth)
+    assert_standing(c.json(bus.keys.control_state), c.json(bus.keys.robot_truth), 3.0)
+    assert "api" not in bus.alive()
+
+
+def test_control_loss_makes_the_robot_hold_and_a_new_control_node_takes_over(stack, bus):
+    stack.stop("control", signal.SIGKILL)
+    c = collect(bus, 1.5, bus.keys.robot_status, bus.keys.robot_truth)
+    status = c.json(bus.keys.robot_status)
+    assert status and status[-1]["state"] == "holding" and status[-1]["command_age_s"] > 0.05
+    z = [t["base_position"][2] for t in c.json(bus.keys.robot_truth)]
+    assert max(z) - min(z) < 0.01 and not c.json(bus.keys.robot_truth)[-1]["fell"]
+    stack.start("control")
+    t_start = time.monotonic()
+    state = stack.wait_state(bus, lambda s: standing(s) and s["robot_state"] == "running", timeout=60)
+    assert state["solver"]["controller"] == "solved" and time.monotonic() - t_start < 60
+
+
+def test_robot_loss_stops_commanding_and_a_restart_recovers(stack, bus):
+    epoch = stack.wait_state(bus, standing)["epoch"]
+    events = Collector(bus, bus.keys.control_events)
+    stack.stop("robot", signal.SIGKILL)
+    t_kill = time.monotonic()
+    lost = stack.wait_state(bus, lambda s: s["robot_link"] == "lost", timeout=2.0)
+    assert time.monotonic() - t_kill < 0.5, "link loss reported late"
+    assert "no sensor frame" in lost["robot_link_reason"]
+    quiet = collect(bus, 1.0, bus.keys.robot_commands, bus.keys.control_state)
+    assert quiet.samples[bus.keys.robot_commands] == [], "commands published with no robot"
+    assert {s["robot_link"] for s in quiet.json(bus.keys.control_state)} == {"lost"}
+    r = command(bus, {"type": "move", "effector": "left_hand", "delta": [0, 0, 0.01]})
+    assert r["error"]["field"] == "robot_link" and r["error"]["kind"] == "unavailable"
+    texts = [e["text"] for e in events.json(bus.keys.control_events)]
+    assert any(t.startswith("robot link lost") for t in texts), texts
+    stack.start("robot")
+    state = stack.wait_state(bus, lambda s: s["epoch"] != epoch and settled(s), timeout=60)
+    assert state["robot_link"] == "ok"
+    c = collect(bus, 3.0, bus.keys.control_state, bus.keys.robot_truth, bus.keys.robot_commands)
+    assert_standing(c.json(bus.keys.control_state), c.json(bus.keys.robot_truth), 3.0)
+    assert len(c.samples[bus.keys.robot_commands]) > 750      # commanding again (nominally 1500 in 3 s)
+    events.close()
+    texts = [e["text"] for e in events.json(bus.keys.control_events)]
+    assert any("robot link ok" in t for t in texts) and any("(re)initialised" in t for t in texts)
+
+
+def test_reset_with_a_scenario_restarts_robot_and_control(stack, bus):
+    epoch = stack.wait_state(bus)["epoch"]
+    r = command(bus, {"type": "reset", "scenario": "hand_push"})
+    assert r["ok"] and r["result"]["scenario"] == "hand_push", r
+    state = stack.wait_state(bus, lambda s: s["epoch"] != epoch and s["scenario"] == "hand_push" and settled(s),
+                             timeout=30)
+    assert state["control_time"] < 5.0 and state["mode"] == "seiko"
+    world = bus.request(bus.keys.robot_world)
+    assert world["world"][0]["type"] == "wall"
+    r = command(bus, {"type": "reset", "scenario": "no_such"})
+    assert r["error"]["field"] == "reset.scenario" and r["error"]["kind"] == "not_found"
