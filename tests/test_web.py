@@ -315,3 +315,36 @@ def test_app_shows_every_reply(app, nodes):
     assert wait_for(lambda: app.status.last_reply is not None)
     assert 'data-ok="false"' in app.status.reply.content
     assert 'data-field="push.normal_force"' in app.status.reply.content
+
+
+def test_gizmo_drag_sends_rate_limited_moves_composing_the_rotation(app, nodes):
+    from types import SimpleNamespace
+
+    from web.frames import mat_to_wxyz, xyzw_to_mat
+    targets = app.scene.targets
+    assert wait_for(lambda: targets.gizmos["left_hand"].visible and "left_hand" in targets._target_R)
+    sent = []
+    targets.send = lambda cmd, coalesce=None: sent.append(cmd)
+    cb = targets.gizmos["left_hand"]._impl_aux.update_cb[0]
+    R_t0 = targets._target_R["left_hand"].copy()
+    p0 = np.asarray(nodes.state["effectors"]["left_hand"]["target"])
+    Rz = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])      # 90° about world z
+
+    def event(phase, position, R):
+        return SimpleNamespace(client=object(), phase=phase,
+                               target=SimpleNamespace(position=np.asarray(position), wxyz=mat_to_wxyz(R)))
+    cb(event("start", p0, np.eye(3)))
+    for i in range(20):                               # 20 updates within far less than 20 × 50 ms
+        cb(event("update", p0 + [0.005 * i, 0, 0], np.eye(3)))
+    cb(event("end", p0 + [0.1, 0, 0], Rz))
+    assert 2 <= len(sent) <= 4, len(sent)             # start (due), maybe one more, and the release
+    last = sent[-1]
+    assert np.allclose(last["position"], p0 + [0.1, 0, 0])
+    assert np.allclose(xyzw_to_mat(last["orientation"]), Rz @ R_t0, atol=1e-9)
+    assert last["speed"] == pytest.approx(targets.speed)
+    # a locked (in-contact) effector's gizmo sends nothing
+    sent.clear()
+    cbf = targets.gizmos["left_foot"]._impl_aux.update_cb[0]
+    cbf(event("start", [0, 0, 0], np.eye(3)))
+    cbf(event("end", [0.1, 0, 0], np.eye(3)))
+    assert sent == []

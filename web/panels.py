@@ -229,17 +229,26 @@ class ControlPanel:
         if mode in MODES and self.mode.value != mode and not recent:
             self.mode.value = mode          # mirrored; the callback ignores server-side assignments
         rec = state.get("recording")
-        text = f"🔴 recording to `{recording_file(rec)}`" if rec else "not recording"
+        active = recording_active(rec)
+        text = f"🔴 recording to `{recording_file(rec)}`" if active else "not recording"
         if self.rec_md.content != text:
             self.rec_md.content = text
-        self.rec_start.disabled = bool(rec)
-        self.rec_stop.disabled = not rec
+        self.rec_start.disabled = active
+        self.rec_stop.disabled = not active
+
+
+def recording_active(rec) -> bool:
+    """Whether the control state's ``recording`` field says a recording runs (null, a path, or a
+    dict such as ``{"recording": false}`` / ``{"recording": true, "path": ...}``)."""
+    if isinstance(rec, dict):
+        return bool(rec.get("recording", rec.get("active", True)))
+    return bool(rec)
 
 
 def recording_file(rec) -> str:
     """The file name of the control state's ``recording`` field (a path, or a dict with one)."""
     if isinstance(rec, dict):
-        for k in ("path", "file", "name"):
+        for k in ("path", "file", "name", "filename"):
             if rec.get(k):
                 return str(rec[k])
         return str(rec)

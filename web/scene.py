@@ -4,7 +4,9 @@ Everything is created once; :meth:`SceneView.update` mutates ``.position`` / ``.
 / ``.visible`` from the latest bus payloads. Nodes live on the server's shared scene, so every
 browser sees the same thing.
 
-Forces are drawn at 1 mm/N (``FORCE_SCALE``) from the contact point: the control state gives them
+Forces are drawn at 1 mm/N (``FORCE_SCALE``) as arrows whose head is on the contact point (the force
+the environment applies on the robot there; a foot's arrow comes up from under the floor, which is
+see-through, instead of hiding inside the leg). The control state gives them
 in the contact frame (sole frame for feet, the world-fixed contact frame for hands) with that
 frame's world ``rotation``; the contact point is taken from the simulated robot (``truth`` q).
 """
@@ -58,8 +60,8 @@ class SceneView:
                         f"/cop/{name}/{kind}", radius=0.012 if kind == "measured" else 0.009, color=rgb,
                         visible=False, cast_shadow=False)
         self.targets = TargetGizmos(server, list(robot.effectors), send)
-        server.initial_camera.position = (2.6, -2.2, 1.7)
-        server.initial_camera.look_at = (0.1, 0.0, 0.8)
+        server.initial_camera.position = (2.1, -1.7, 1.55)
+        server.initial_camera.look_at = (0.15, 0.0, 0.75)
 
     # --- world -------------------------------------------------------------------------------------
     def set_world(self, objects: list[dict]) -> None:
@@ -130,9 +132,9 @@ class SceneView:
                 arrow = self._arrows[name, kind]
                 f = c.get(f"force_{kind}")
                 ok = active and f is not None and len(f) >= 3 and np.all(np.isfinite(f[:3]))
-                if ok:
-                    start = pose.translation
-                    end = start + FORCE_SCALE * (R @ np.asarray(f[:3], float))
+                if ok:      # drawn ending at the contact point: the environment pushes the robot there
+                    end = pose.translation
+                    start = end - FORCE_SCALE * (R @ np.asarray(f[:3], float))
                     ok = np.linalg.norm(end - start) > 1e-4
                     if ok:
                         arrow.points = np.array([[start, end]], np.float32)

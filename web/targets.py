@@ -1,8 +1,11 @@
 """Effector pose targets: one transform gizmo per effector, the retargeted pose and the saturation cue.
 
-Dragging a free effector's gizmo sends ``move`` commands (``position``, ``orientation`` xyzw,
-``speed``) at most every ``MIN_PERIOD`` s while the drag lasts, and once more at release; the
-command sender keeps only the newest pending move per effector. The gizmo of an effector in
+The gizmos are world-aligned (their arrows are the world axes, the intuitive frame to push a hand
+forward or up); a rotation applied with the rings is composed onto the effector's target orientation
+at the start of the drag: ``R_goal = R_gizmo · R_gizmo,startᵀ · R_target,start``. Dragging a free
+effector's gizmo sends ``move`` commands (``position``, ``orientation`` xyzw, ``speed``) at most every
+``MIN_PERIOD`` s while the drag lasts, and once more at release; the command sender keeps only the
+newest pending move per effector. The gizmo of an effector in
 contact (enabling, enabled, disabling) is locked: its handles are disabled and it is snapped back
 to the contact pose every frame. While nobody drags it, a gizmo follows the control state's
 ``target`` (after ``HOLD`` s), so every browser shows the same target, also after a reset.
@@ -19,7 +22,7 @@ import time
 import numpy as np
 import viser
 
-from web.frames import wxyz_to_xyzw, xyzw_to_wxyz
+from web.frames import mat_to_wxyz, wxyz_to_xyzw, xyzw_to_mat
 
 MIN_PERIOD = 0.05          # s between two move commands of one drag (≤ 20 Hz)
 HOLD = 3.0                 # s after a drag before the gizmo follows the state's target again
@@ -43,6 +46,8 @@ class TargetGizmos:
         self.locked: dict[str, bool] = {}
         self.saturated: dict[str, bool] = {}
         self.moves_sent = 0
+        self._target_R: dict[str, np.ndarray] = {}       # latest target orientation from the state
+        self._drag_start: dict[str, tuple[np.ndarray, np.ndarray]] = {}   # (R_gizmo, R_target) at start
         for name in effectors:
             g = server.scene.add_transform_controls(f"/targets/{name}", scale=0.2, line_width=3.0,
                                                     depth_test=False, disable_sliders=True, visible=False)
@@ -68,36 +73,41 @@ class TargetGizmos:
             now = time.monotonic()
             with self._lock:
                 self._last_user[name] = now
-                if phase == "start":
+                R_g = xyzw_to_mat(wxyz_to_xyzw(event.target.wxyz))
+                if phase == "start" or name not in self._drag_start:
                     self._dragging[name] = True
-                elif phase == "end":
+                    self._drag_start[name] = (R_g, self._target_R.get(name, np.eye(3)))
+                R_g0, R_t0 = self._drag_start[name]
+                if phase == "end":
                     self._dragging[name] = False
+                    self._drag_start.pop(name, None)
                 if self.locked[name]:
                     return
                 due = phase == "end" or now - self._last_sent[name] >= MIN_PERIOD
                 if due:
                     self._last_sent[name] = now
             if due:
-                self._send_move(name, event.target.position, event.target.wxyz)
+                self._send_move(name, event.target.position, R_g @ R_g0.T @ R_t0)
         return cb
 
-    def _send_move(self, name: str, position, wxyz) -> None:
+    def _send_move(self, name: str, position, R_goal: np.ndarray | None) -> None:
         self.moves_sent += 1
-        self.send({"type": "move", "effector": name, "position": [float(x) for x in position],
-                   "orientation": [float(x) for x in wxyz_to_xyzw(wxyz)], "speed": float(self.speed)},
-                  coalesce=f"move/{name}")
+        cmd = {"type": "move", "effector": name, "position": [float(x) for x in position], "speed": float(self.speed)}
+        if R_goal is not None:
+            cmd["orientation"] = [float(x) for x in wxyz_to_xyzw(mat_to_wxyz(R_goal))]
+        self.send(cmd, coalesce=f"move/{name}")
 
     def move_to(self, name: str, position, orientation_xyzw=None) -> bool:
-        """The deterministic path (GUI number inputs): place the gizmo and send the move."""
+        """The deterministic path (GUI number inputs): place the gizmo and send the move
+        (keeping the current target orientation unless ``orientation_xyzw`` is given)."""
         g = self.gizmos[name]
         with self._lock:
             if self.locked[name]:
                 return False
             self._last_user[name] = time.monotonic()
+            R = xyzw_to_mat(orientation_xyzw) if orientation_xyzw is not None else self._target_R.get(name)
         g.position = np.asarray(position, float)
-        if orientation_xyzw is not None:
-            g.wxyz = xyzw_to_wxyz(orientation_xyzw)
-        self._send_move(name, g.position, g.wxyz)
+        self._send_move(name, g.position, R)
         return True
 
     # --- per frame (UI loop) -----------------------------------------------------------------------
@@ -123,14 +133,15 @@ class TargetGizmos:
                 g.disable_rotations = locked
                 g.opacity = 0.35 if locked else 1.0
             target = np.asarray(e["target"], float)
+            tq = e.get("target_quaternion")
+            if tq is not None and len(tq) == 4 and np.all(np.isfinite(tq)):
+                with self._lock:
+                    self._target_R[name] = xyzw_to_mat(tq)
             if follow:
                 if not np.allclose(g.position, target, atol=1e-4):
                     g.position = target
-                tq = e.get("target_quaternion")
-                if tq is not None:
-                    w = xyzw_to_wxyz(tq)
-                    if not np.allclose(g.wxyz, w, atol=1e-4) and not np.allclose(g.wxyz, -w, atol=1e-4):
-                        g.wxyz = w
+                if not np.allclose(g.wxyz, (1.0, 0.0, 0.0, 0.0), atol=1e-6):
+                    g.wxyz = (1.0, 0.0, 0.0, 0.0)           # world-aligned at rest
             g.visible = True
             desired = e.get("desired")
             sat = bool(e.get("saturated"))
