@@ -274,9 +274,9 @@ def app(nodes):
 
 
 def test_app_mirrors_the_bus_state_into_the_scene_and_panels(app, nodes, robot):
-    assert wait_for(lambda: "enabled" in app.contacts.phase_md["left_foot"].content), \
+    assert wait_for(lambda: 'data-phase="enabled"' in app.contacts.phase_md["left_foot"].content), \
         app.contacts.phase_md["left_foot"].content
-    assert "disabled" in app.contacts.phase_md["left_hand"].content
+    assert 'data-phase="disabled"' in app.contacts.phase_md["left_hand"].content
     # the world arrives from P/robot/world
     assert wait_for(lambda: len(app.scene.world) == 1)
     # gizmos follow the state's targets; feet are locked (in contact), hands free

@@ -8,6 +8,7 @@ ignored, so mirroring the bus state into a widget never sends a command.
 
 from __future__ import annotations
 
+import html
 import time
 
 import numpy as np
@@ -37,12 +38,28 @@ def _fmt(v, unit: str = "", nd: int = 0) -> str:
     return "—" if v is None else f"{v:.{nd}f}{unit}"
 
 
+def phase_html(name: str, c: dict | None) -> str:
+    """One contact's phase and normal forces (``data-effector`` / ``data-phase`` for tests)."""
+    if c is None:
+        return (f'<div data-effector="{name}" data-phase="unknown" style="font-size:0.85em;color:#888">'
+                f"{name}: waiting for the control state</div>")
+    phase = c.get("phase") or ("enabled" if c.get("enabled") else "disabled")
+    fd, fm = c.get("force_desired"), c.get("force_measured")
+    push = c.get("push_force")
+    lines = [f"<b>{html.escape(PHASE_LABELS.get(phase, str(phase)))}</b>",
+             f"fz desired {_fmt(fd[2] if fd else None, ' N')} · measured {_fmt(fm[2] if fm else None, ' N')}"]
+    if push is not None:
+        lines.append(f"pushing toward {push:.0f} N")
+    return (f'<div data-effector="{name}" data-phase="{html.escape(str(phase))}" '
+            f'style="font-size:0.85em;line-height:1.5;padding:0 0 0.3em 0">' + "<br>".join(lines) + "</div>")
+
+
 class ContactPanel:
     """Per effector: its phase, enable / disable, the surface normal (hands) and pushing mode."""
 
     def __init__(self, server: viser.ViserServer, robot: Robot, send):
         self.send = send
-        self.phase_md: dict[str, viser.GuiMarkdownHandle] = {}
+        self.phase_md: dict[str, viser.GuiHtmlHandle] = {}
         self.enable: dict[str, viser.GuiButtonHandle] = {}
         self.disable: dict[str, viser.GuiButtonHandle] = {}
         self.normal: dict[str, viser.GuiVector3Handle] = {}
@@ -51,20 +68,22 @@ class ContactPanel:
         gui = server.gui
         with gui.add_folder("Contacts", expand_by_default=True):
             for name, eff in robot.effectors.items():
-                with gui.add_folder(name.replace("_", " "), expand_by_default=eff.kind == "point"):
-                    self.phase_md[name] = gui.add_markdown(f"**{name}**: waiting for the control state")
-                    self.enable[name] = gui.add_button("Enable contact", color="green", hint=f"contact {name} on")
-                    self.disable[name] = gui.add_button("Disable contact", color="gray",
-                                                        hint=f"ramp {name}'s load down, then free it")
+                label = name.replace("_", " ")      # labels name the effector: unique on the page
+                with gui.add_folder(label, expand_by_default=eff.kind == "point"):
+                    self.phase_md[name] = gui.add_html(phase_html(name, None))
+                    self.enable[name] = gui.add_button(f"Enable {label} contact", color="green",
+                                                       hint="freeze the effector where it is and ramp its load up")
+                    self.disable[name] = gui.add_button(f"Disable {label} contact", color="gray",
+                                                        hint="ramp its load down, then free it")
                     if eff.kind == "point":
                         self.normal[name] = gui.add_vector3(
-                            "Normal (0 = auto)", initial_value=(0.0, 0.0, 0.0), min=(-1.0, -1.0, -1.0),
+                            f"{label} normal", initial_value=(0.0, 0.0, 0.0), min=(-1.0, -1.0, -1.0),
                             max=(1.0, 1.0, 1.0), step=0.1,
                             hint="surface normal toward the robot, world frame; 0 0 0 lets the controller choose")
                     self.push[name] = gui.add_slider(
-                        "Push force (N)", min=0.0, max=float(eff.normal_force_max), step=1.0, initial_value=0.0,
+                        f"{label} push (N)", min=0.0, max=float(eff.normal_force_max), step=1.0, initial_value=0.0,
                         hint="pushing mode: drive the normal force toward this value (enabled contacts)")
-                    self.stop_push[name] = gui.add_button("Stop pushing", color="gray")
+                    self.stop_push[name] = gui.add_button(f"Stop {label} pushing", color="gray")
                     self._wire(name)
 
     def _wire(self, name: str) -> None:
@@ -95,16 +114,7 @@ class ContactPanel:
         contacts = (state or {}).get("contacts") or {}
         for name, md in self.phase_md.items():
             c = contacts.get(name)
-            if c is None:
-                text = f"**{name}**: no state"
-            else:
-                phase = c.get("phase") or ("enabled" if c.get("enabled") else "disabled")
-                fd, fm = c.get("force_desired"), c.get("force_measured")
-                push = c.get("push_force")
-                text = (f"**{PHASE_LABELS.get(phase, phase)}**  \n"
-                        f"fz desired {_fmt(fd[2] if fd else None, ' N')} · measured "
-                        f"{_fmt(fm[2] if fm else None, ' N')}"
-                        + (f"  \npushing toward {push:.0f} N" if push is not None else ""))
+            text = phase_html(name, c)
             if md.content != text:
                 md.content = text
             phase = (c or {}).get("phase", "disabled")

@@ -7,7 +7,12 @@ included, so there is no joint-order map to get wrong.
 
 Scene layout: ``<root>/j<joint id>`` is a frame per joint placed in the world (``oMi``); each
 visual geometry is a child mesh at its fixed placement in that joint's frame. One update moves only
-the joint frames (33 on Talos).
+the joint frames (33 on Talos), and only when the posture moved by more than ``TOLERANCE``: viser
+renders on demand, so an idle robot costs the browser nothing.
+
+The meshes are simplified by vertex clustering (``cell`` m): Talos' 159 k triangles become ≈ 90 k at
+8 mm, which keeps software WebGL (headless Chromium, machines without a GPU) responsive; the
+translucent ghost uses a coarser cell.
 """
 
 from __future__ import annotations
@@ -21,12 +26,30 @@ import viser
 
 from web.frames import mat_to_wxyz
 
-_CACHE: dict[tuple[str, str], list] = {}
+TOLERANCE = 1e-3          # rad or m: smaller posture changes are not sent to the browsers
+_CACHE: dict[tuple[str, str, float], list] = {}
 
 
-def _visual_meshes(model: pin.Model, urdf_path: Path, package_dir: Path) -> list:
-    """``(name, parent joint, placement, trimesh or None, primitive, rgba)`` per visual geometry."""
-    key = (str(urdf_path), str(package_dir))
+def cluster_vertices(vertices: np.ndarray, faces: np.ndarray, cell: float) -> tuple[np.ndarray, np.ndarray]:
+    """Vertex-clustering simplification: merge the vertices of each ``cell``-sized voxel (their
+    mean), drop the faces that collapse and the duplicates."""
+    if cell <= 0 or len(faces) == 0:
+        return vertices, faces
+    keys = np.floor(vertices / cell).astype(np.int64)
+    _, inverse = np.unique(keys, axis=0, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    merged = np.zeros((inverse.max() + 1, 3))
+    np.add.at(merged, inverse, vertices)
+    merged /= np.bincount(inverse)[:, None]
+    f = inverse[faces]
+    f = f[(f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])]
+    _, first = np.unique(np.sort(f, axis=1), axis=0, return_index=True)
+    return merged, f[np.sort(first)]
+
+
+def _visual_meshes(model: pin.Model, urdf_path: Path, package_dir: Path, cell: float) -> list:
+    """``(name, parent joint, placement, (vertices, faces) or None, primitive, rgba)`` per visual geometry."""
+    key = (str(urdf_path), str(package_dir), float(cell))
     if key in _CACHE:
         return _CACHE[key]
     visual = pin.buildGeomFromUrdf(model, str(urdf_path), pin.GeometryType.VISUAL,
@@ -39,8 +62,8 @@ def _visual_meshes(model: pin.Model, urdf_path: Path, package_dir: Path) -> list
         if path.suffix and path.exists():
             loaded = trimesh.load(str(path), force="mesh")
             if isinstance(loaded, trimesh.Trimesh) and len(loaded.faces):
-                mesh = loaded.copy()
-                mesh.apply_scale(np.asarray(g.meshScale, float))
+                vertices = np.asarray(loaded.vertices, float) * np.asarray(g.meshScale, float)
+                mesh = cluster_vertices(vertices, np.asarray(loaded.faces), cell)
         else:
             prim = g.geometry
         out.append((g.name, int(g.parentJoint), pin.SE3(g.placement), mesh, prim, rgba))
@@ -55,23 +78,26 @@ class RobotMeshes:
     """
 
     def __init__(self, server: viser.ViserServer, model: pin.Model, urdf_path: Path, package_dir: Path,
-                 root: str, color: tuple[int, int, int] | None = None, opacity: float | None = None):
+                 root: str, color: tuple[int, int, int] | None = None, opacity: float | None = None,
+                 cell: float = 0.008):
         self.model = model
         self.data = model.createData()
         self.root = root
         self._last_q: np.ndarray | None = None
         self._root = server.scene.add_frame(root, show_axes=False)
         self._frames: dict[int, viser.FrameHandle] = {}
-        for name, joint, placement, mesh, prim, rgba in _visual_meshes(model, urdf_path, package_dir):
+        self.triangles = 0
+        for name, joint, placement, mesh, prim, rgba in _visual_meshes(model, urdf_path, package_dir, cell):
             if joint not in self._frames:
                 self._frames[joint] = server.scene.add_frame(f"{root}/j{joint}", show_axes=False)
             rgb = tuple(int(255 * c) for c in rgba[:3]) if color is None else color
             kw = dict(wxyz=mat_to_wxyz(placement.rotation), position=placement.translation)
             node = f"{root}/j{joint}/{name}"
             if mesh is not None:
-                server.scene.add_mesh_simple(node, np.asarray(mesh.vertices, np.float32),
-                                             np.asarray(mesh.faces, np.uint32), color=rgb, opacity=opacity,
-                                             cast_shadow=False, receive_shadow=False, **kw)
+                server.scene.add_mesh_simple(node, np.asarray(mesh[0], np.float32), np.asarray(mesh[1], np.uint32),
+                                             color=rgb, opacity=opacity, cast_shadow=False, receive_shadow=False,
+                                             **kw)
+                self.triangles += len(mesh[1])
             elif prim is not None and hasattr(prim, "halfSide"):
                 server.scene.add_box(node, color=rgb, dimensions=2 * np.asarray(prim.halfSide), opacity=opacity,
                                      cast_shadow=False, receive_shadow=False, **kw)
@@ -93,7 +119,7 @@ class RobotMeshes:
         q = np.asarray(q, float)
         if q.shape != (self.model.nq,) or not np.all(np.isfinite(q)):
             return False
-        if self._last_q is not None and np.allclose(q, self._last_q, atol=1e-5, rtol=0):
+        if self._last_q is not None and np.allclose(q, self._last_q, atol=TOLERANCE, rtol=0):
             return True
         q = q.copy()
         q[3:7] /= max(np.linalg.norm(q[3:7]), 1e-12)

@@ -26,6 +26,7 @@ FORCE_SCALE = 0.001           # m per N
 DESIRED_RGB = (40, 110, 235)  # desired force / CoP: blue
 MEASURED_RGB = (245, 140, 20) # measured force / CoP: orange
 GHOST_RGB = (90, 170, 255)
+UPDATE_TOL = 0.002            # m: smaller changes of an arrow are not sent (the browser renders on demand)
 WORLD_RGB = (170, 160, 140)
 
 #: A contact is drawn with forces while in one of these phases.
@@ -40,10 +41,11 @@ class SceneView:
         self.robot = robot
         scene = server.scene
         scene.set_up_direction("+z")
+        scene.configure_default_lights(enabled=True, cast_shadow=False)   # shadows cost software WebGL a lot
         scene.add_grid("/floor", width=6.0, height=6.0, plane="xy", cell_size=0.25, section_size=1.0)
         self.body = RobotMeshes(server, robot.model, robot.urdf_path, robot.package_dir, "/robot")
         self.ghost = RobotMeshes(server, robot.model, robot.urdf_path, robot.package_dir, "/ghost",
-                                 color=GHOST_RGB, opacity=ghost_opacity)
+                                 color=GHOST_RGB, opacity=ghost_opacity, cell=0.015)
         self.ghost.visible = False
         self._data = robot.model.createData()
         self._world_nodes: list = []
@@ -137,13 +139,17 @@ class SceneView:
                     start = end - FORCE_SCALE * (R @ np.asarray(f[:3], float))
                     ok = np.linalg.norm(end - start) > 1e-4
                     if ok:
-                        arrow.points = np.array([[start, end]], np.float32)
+                        points = np.array([[start, end]], np.float32)
+                        if not np.allclose(arrow.points, points, atol=UPDATE_TOL):
+                            arrow.points = points
                 arrow.visible = bool(ok)
                 cop_node = self._cops.get((name, kind))
                 if cop_node is not None:
                     cop = c.get(f"cop_{kind}")
                     show = active and cop is not None and len(cop) == 2 and np.all(np.isfinite(cop))
                     if show:
-                        cop_node.position = pose.translation + R @ np.array([cop[0], cop[1], 0.0])
+                        p = pose.translation + R @ np.array([cop[0], cop[1], 0.0])
+                        if not np.allclose(cop_node.position, p, atol=UPDATE_TOL / 2):
+                            cop_node.position = p
                     cop_node.visible = bool(show)
 

@@ -1,0 +1,352 @@
+"""End to end in a real browser: ``seiko run`` on loopback, Debian's chromium driven by Playwright.
+
+One test, in order (each step reads the bus with its own Zenoh session to check the effect):
+
+1. the page loads and renders the robot (the screenshot is not blank: pixel standard deviation
+   > 12 and > 500 distinct colours; saved under ``test-artifacts/``);
+2. a real mouse drag on the left hand's gizmo (its world +x arrow, located by projecting it with the
+   camera given in the URL) moves the target and the retargeted hand forward (≥ 3 cm and ≥ 2 cm);
+3. the deterministic path, the GUI's target number inputs, brings the hand in front of the wall;
+4. "Enable left hand contact" (with the normal typed in) makes the bus say enabling / enabled;
+5. a click on the left hand's push slider sets pushing mode: ``push_force`` on the bus equals the
+   slider's value and the desired normal force rises above 15 N; a push on the free right hand is
+   refused and the page shows the refusal naming ``push.effector``;
+6. a second browser sees the same state (the left hand enabled), and takes ``docs/ui.png``;
+7. killing the control node turns the page's connection indicator red.
+
+Chromium comes from ``scripts/install_chromium.sh`` (apt); the test skips, saying why, only if it
+cannot be installed or Playwright is not installed.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+ARTIFACTS = ROOT / "test-artifacts"
+CHROMIUM = Path("/usr/bin/chromium")
+CHROME_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+               "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+VIEW = {"width": 1400, "height": 900}
+FOV = np.deg2rad(75.0)                        # viser's default vertical field of view
+WALL_X = 0.56                                 # the wall's surface (m), in front of the left hand
+
+pytestmark = pytest.mark.timeout(420)
+
+SCENARIO = f"""\
+name: web_e2e
+description: Double support and a wall in front of the left hand, no events (the browser drives).
+robot: talos
+duration: 600.0
+controller: seiko
+world:
+  - {{type: wall, position: [{WALL_X}, 0.35, 1.0], normal: [-1.0, 0.0, 0.0], size: [0.8, 0.8]}}
+initial: {{contacts: [left_foot, right_foot]}}
+events: []
+"""
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+T0 = time.monotonic()
+
+
+def log(text: str) -> None:
+    print(f"[e2e {time.monotonic() - T0:6.1f} s] {text}", flush=True)
+
+
+def wait_for(pred, timeout: float, period: float = 0.1, what: str = ""):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = pred()
+        if value:
+            if what:
+                log(what)
+            return value
+        time.sleep(period)
+    value = pred()
+    assert value, f"timed out after {timeout:.0f} s waiting for {what}"
+    return value
+
+
+@pytest.fixture(scope="module")
+def chromium() -> Path:
+    pytest.importorskip("playwright.sync_api", reason="Playwright is not installed (pip install playwright)")
+    if not CHROMIUM.exists():
+        script = ROOT / "scripts" / "install_chromium.sh"
+        done = subprocess.run(["bash", str(script)], capture_output=True, text=True, timeout=900)
+        if done.returncode != 0 or not CHROMIUM.exists():
+            pytest.skip(f"Debian's chromium is missing and scripts/install_chromium.sh failed "
+                        f"(exit {done.returncode}): {(done.stderr or done.stdout).strip()[-300:]}")
+    return CHROMIUM
+
+
+class Live:
+    """``seiko run`` as a subprocess on free loopback ports, its output collected on a thread."""
+
+    def __init__(self, tmp: Path):
+        self.prefix = f"e2e{os.getpid()}"
+        self.bus_port, api_port, self.web_port = free_port(), free_port(), free_port()
+        scenario = tmp / "web_e2e.yaml"
+        scenario.write_text(SCENARIO, encoding="utf-8")
+        env = dict(os.environ, OPENBLAS_NUM_THREADS="1", PYTHONUNBUFFERED="1")
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "server.cli", "run", "--scenario", str(scenario), "--prefix", self.prefix,
+             "--bus-port", str(self.bus_port), "--api-port", str(api_port), "--web-port", str(self.web_port),
+             "--recordings-dir", str(tmp / "recordings"), "--no-restart"],
+            cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+            start_new_session=True)
+        self.lines: list[str] = []
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self) -> None:
+        for line in self.proc.stdout:
+            self.lines.append(line.rstrip())
+
+    def output(self) -> str:
+        return "\n".join(self.lines[-60:])
+
+    def pid_of(self, node: str) -> int | None:
+        for line in self.lines:
+            m = re.search(rf"\b{node} \(pid (\d+)\)", line)
+            if m:
+                return int(m.group(1))
+        return None
+
+    @property
+    def url(self) -> str | None:
+        for line in self.lines:                        # the web node's own line has the real port
+            m = re.match(r"web: (http://\S+)", line)
+            if m:
+                return m.group(1)
+        return None
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                os.killpg(self.proc.pid, signal.SIGKILL)
+                self.proc.wait(timeout=5)
+
+
+class BusReader:
+    """The test's own Zenoh client of the hub: the latest ``P/control/state``."""
+
+    def __init__(self, prefix: str, port: int):
+        import zenoh
+
+        from web import keys
+        self.keys = keys.Keys(prefix)
+        self.session = zenoh.open(keys.session_config(connect=[f"tcp/127.0.0.1:{port}"]))
+        self._lock = threading.Lock()
+        self._state: dict | None = None
+        self._sub = self.session.declare_subscriber(self.keys.control_state, self._cb)
+
+    def _cb(self, sample) -> None:
+        data = sample.payload.to_bytes()
+        with self._lock:
+            self._state = data
+
+    def state(self) -> dict | None:
+        with self._lock:
+            data = self._state
+        return None if data is None else json.loads(data)
+
+    def contact(self, name: str) -> dict:
+        return ((self.state() or {}).get("contacts") or {}).get(name) or {}
+
+    def effector(self, name: str) -> dict:
+        return ((self.state() or {}).get("effectors") or {}).get(name) or {}
+
+    def close(self) -> None:
+        self._sub.undeclare()
+        self.session.close()
+
+
+def screen_point(X, cam_pos, look_at, view=VIEW) -> tuple[float, float]:
+    """Pixel of world point X for a camera at cam_pos looking at look_at, world +z up (three.js
+    PerspectiveCamera, vertical FOV 75°, the canvas filling the viewport)."""
+    f = np.asarray(look_at, float) - cam_pos
+    f /= np.linalg.norm(f)
+    r = np.cross(f, [0.0, 0.0, 1.0])
+    r /= np.linalg.norm(r)
+    u = np.cross(r, f)
+    d = np.asarray(X, float) - cam_pos
+    z = d @ f
+    t = np.tan(FOV / 2)
+    w, h = view["width"], view["height"]
+    return w / 2 + (d @ r) / (z * t * w / h) * w / 2, h / 2 - (d @ u) / (z * t) * h / 2
+
+
+def image_stats(path: Path) -> tuple[float, int]:
+    from PIL import Image
+    img = np.asarray(Image.open(path).convert("RGB"), dtype=np.int32)
+    colours = len(np.unique(img.reshape(-1, 3) @ np.array([65536, 256, 1])))
+    return float(img.std()), colours
+
+
+def label_row(page, text: str):
+    """The row (label + input) of the GUI input labelled ``text``."""
+    label = page.locator("label", has_text=re.compile(rf"^{re.escape(text)}$"))
+    return label.locator("xpath=ancestor::div[contains(@class, 'mantine-Flex-root')][1]")
+
+
+def set_vector(page, text: str, values) -> None:
+    inputs = label_row(page, text).locator("input")
+    for i, v in enumerate(values):
+        box = inputs.nth(i)
+        box.fill(f"{v:g}")
+        box.press("Tab")
+
+
+def open_page(browser, url: str, camera: tuple | None = None):
+    page = browser.new_page()
+    if camera is not None:
+        pos, look = camera
+        url += ("?initialCameraPosition=" + ",".join(f"{x:.4f}" for x in pos)
+                + "&initialCameraLookAt=" + ",".join(f"{x:.4f}" for x in look))
+    page.goto(url, timeout=90_000)
+    page.locator('[data-node="control"][data-state="up"]').wait_for(timeout=90_000)
+    return page
+
+
+def close_notifications(page) -> None:
+    for button in page.locator(".mantine-Notification-closeButton").all():
+        try:
+            button.click(timeout=2000)
+        except Exception:   # noqa: BLE001 - it closed by itself
+            pass
+
+
+def test_browser_teleoperation_end_to_end(chromium, tmp_path):
+    from playwright.sync_api import sync_playwright
+
+    global T0
+    T0 = time.monotonic()
+    ARTIFACTS.mkdir(exist_ok=True)
+    live = Live(tmp_path)
+    bus = None
+    try:
+        wait_for(lambda: live.url or live.proc.poll() is not None, 120, what="the web URL of seiko run")
+        assert live.proc.poll() is None, live.output()
+        bus = BusReader(live.prefix, live.bus_port)
+        wait_for(lambda: bus.effector("left_hand").get("target"), 120, what="P/control/state")
+        hand0 = np.asarray(bus.effector("left_hand")["target"])
+        desired0 = np.asarray(bus.effector("left_hand")["desired"])
+        # a close-up camera on the left hand, the hand left of centre (the panel floats on the right)
+        cam_pos = hand0 + [0.25, -0.80, 0.25]
+        look_at = hand0 + [0.18, 0.0, 0.0]
+        with sync_playwright() as pw:
+            # a fresh --user-data-dir (Playwright passes it itself for a persistent context)
+            browser = pw.chromium.launch_persistent_context(
+                tempfile.mkdtemp(prefix="chromium-"), executable_path=str(chromium), headless=True,
+                args=CHROME_ARGS, viewport=VIEW)
+            try:
+                # 1. the page renders the robot
+                page = open_page(browser, live.url, (cam_pos, look_at))
+                page.wait_for_timeout(4000)
+                close_notifications(page)
+                shot = ARTIFACTS / "web_e2e_loaded.png"
+                page.screenshot(path=shot)
+                std, colours = image_stats(shot)
+                assert std > 12 and colours > 500, f"blank-looking page: std {std:.1f}, {colours} colours"
+
+                # 2. a real drag on the gizmo's world +x arrow
+                grab = screen_point(hand0 + [0.12, 0, 0], cam_pos, look_at)
+                drop = screen_point(hand0 + [0.22, 0, 0], cam_pos, look_at)
+                page.mouse.move(*grab)
+                page.mouse.down()
+                for s in np.linspace(0, 1, 12)[1:]:
+                    page.mouse.move(grab[0] + s * (drop[0] - grab[0]), grab[1] + s * (drop[1] - grab[1]))
+                    page.wait_for_timeout(60)
+                page.mouse.up()
+                wait_for(lambda: bus.effector("left_hand")["target"][0] > hand0[0] + 0.03, 20,
+                         what="the dragged target on the bus")
+                wait_for(lambda: bus.effector("left_hand")["desired"][0] > desired0[0] + 0.02, 20,
+                         what="the retargeted hand following the dragged target")
+                page.screenshot(path=ARTIFACTS / "web_e2e_dragged.png")
+
+                # 3. the number inputs bring the hand in front of the wall (contact sphere 3 cm)
+                goal = [WALL_X - 0.035, hand0[1], hand0[2]]
+                set_vector(page, "Target position (m)", goal)
+                page.get_by_role("button", name="Move target").click()
+                wait_for(lambda: np.linalg.norm(np.asarray(bus.effector("left_hand")["desired"]) - goal) < 0.02, 30,
+                         what="the retargeted hand at the wall")
+
+                # 4. enable the left hand's contact from the GUI
+                set_vector(page, "left hand normal", [-1, 0, 0])
+                page.get_by_role("button", name="Enable left hand contact").click()
+                wait_for(lambda: bus.contact("left_hand").get("phase") in ("enabling", "enabled"), 15,
+                         what="left_hand enabling on the bus")
+                wait_for(lambda: bus.contact("left_hand").get("phase") == "enabled", 30,
+                         what="left_hand enabled on the bus")
+                page.locator('[data-effector="left_hand"][data-phase="enabled"]').wait_for(timeout=10_000)
+
+                # 5. the push slider: click on its track at ~40 N of 0..150 N
+                track = label_row(page, "left hand push (N)").locator(".mantine-Slider-root")
+                box = track.bounding_box()
+                page.mouse.click(box["x"] + box["width"] * 40 / 150, box["y"] + box["height"] / 2)
+                value_box = label_row(page, "left hand push (N)").locator("input")
+                wait_for(lambda: float(value_box.input_value() or 0) > 5, 10, what="the slider value")
+                value = float(value_box.input_value())
+                wait_for(lambda: bus.contact("left_hand").get("push_force") == pytest.approx(value, abs=0.5), 15,
+                         what=f"push_force {value} N on the bus")
+                wait_for(lambda: (bus.contact("left_hand").get("force_desired") or [0, 0, 0])[2] > 15.0, 30,
+                         what="the desired normal force rising above 15 N")
+                page.locator('[data-testid="last-reply"][data-ok="true"]').wait_for(timeout=10_000)
+                # a refused command is shown with its field
+                track_r = label_row(page, "right hand push (N)").locator(".mantine-Slider-root")
+                box_r = track_r.bounding_box()
+                page.mouse.click(box_r["x"] + box_r["width"] * 0.3, box_r["y"] + box_r["height"] / 2)
+                refused = page.locator('[data-testid="last-reply"][data-ok="false"]')
+                refused.wait_for(timeout=15_000)
+                assert "right_hand" in refused.inner_text() or refused.get_attribute("data-field"), \
+                    refused.inner_text()
+                page.screenshot(path=ARTIFACTS / "web_e2e_pushing.png")
+
+                # 6. a second browser sees the same state; it takes the README screenshot
+                other = open_page(browser, live.url)
+                other.locator('[data-effector="left_hand"][data-phase="enabled"]').wait_for(timeout=60_000)
+                other.wait_for_timeout(3000)
+                close_notifications(other)
+                other.screenshot(path=ROOT / "docs" / "ui.png")
+                shutil.copy(ROOT / "docs" / "ui.png", ARTIFACTS / "web_e2e_second_browser.png")
+                other.close()
+
+                # 7. kill the control node: the indicator turns red
+                pid = live.pid_of("control")
+                assert pid is not None, live.output()
+                os.kill(pid, signal.SIGKILL)
+                page.locator('[data-node="control"][data-state="down"]').wait_for(timeout=20_000)
+                colour = page.locator('[data-node="control"]').evaluate("e => getComputedStyle(e).color")
+                assert colour == "rgb(214, 40, 40)", colour
+                page.screenshot(path=ARTIFACTS / "web_e2e_control_killed.png")
+            finally:
+                browser.close()
+    except BaseException:
+        print(live.output())
+        raise
+    finally:
+        if bus is not None:
+            bus.close()
+        live.stop()
