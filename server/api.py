@@ -20,6 +20,7 @@ import threading
 import time
 from collections import deque
 from pathlib import Path
+from typing import Annotated
 
 import zenoh
 from fastapi import Depends, FastAPI, Request
@@ -31,6 +32,7 @@ from server.nodes.commands import (
     RECORDING_NAME,
     CommandRejected,
     ControllerCommand,
+    DisturbanceCommand,
     RecordingCommand,
     ResetCommand,
     field_path,
@@ -38,7 +40,6 @@ from server.nodes.commands import (
 )
 from server.protocol import PROTOCOL
 from server.scenario import Contact, Move, Push, RobotInfo, Velocity, list_scenarios
-from sim.spec import Disturbance
 
 STATUS = {"invalid": 422, "refused": 409, "not_found": 404, "unavailable": 503}
 STATE_MAX_AGE = 1.0             # s: an older state means the control node is gone
@@ -56,7 +57,7 @@ VelocityBody = body_model("VelocityBody", Velocity)
 ContactBody = body_model("ContactBody", Contact)
 PushBody = body_model("PushBody", Push)
 ControllerBody = body_model("ControllerBody", ControllerCommand)
-DisturbanceBody = body_model("DisturbanceBody", Disturbance)
+DisturbanceBody = body_model("DisturbanceBody", DisturbanceCommand)
 ScenarioBody = body_model("ScenarioBody", ResetCommand)
 RecordingStartBody = body_model("RecordingStartBody", RecordingCommand, exclude=("type", "action"))
 ROUTE_TYPES = {"/api/targets/{effector}": "move", "/api/velocity/{effector}": "velocity",
@@ -105,6 +106,7 @@ def create_app(bridge: Bridge, *, robot: RobotInfo, token: str | None = None,
     """The FastAPI application. ``robot`` gives the effector names (404 for others)."""
     app = FastAPI(title="SEIKO Teleop API", version=f"protocol {PROTOCOL}",
                   description="Teleoperation commands and state over the SEIKO bus (docs/protocol.md).")
+    app.state.effectors = list(robot.effectors)
     recordings_dir = Path(recordings_dir)
 
     @app.exception_handler(RequestValidationError)
@@ -147,11 +149,9 @@ def create_app(bridge: Bridge, *, robot: RobotInfo, token: str | None = None,
             return error(STATUS.get(kind, 422), e.get("field", ""), e.get("message", ""), kind)
         return JSONResponse(reply)
 
-    def effector_or_404(effector: str):
-        if effector not in robot.effectors:
-            return error(404, "effector", f"unknown effector {effector!r}; known: {', '.join(robot.effectors)}",
-                         "not_found")
-        return None
+    @app.exception_handler(_NotFound)
+    async def _not_found(request: Request, exc: _NotFound):
+        return error(404, exc.field, exc.message, "not_found")
 
     writes = [Depends(authorise)]
 
@@ -181,20 +181,20 @@ def create_app(bridge: Bridge, *, robot: RobotInfo, token: str | None = None,
         return [{"name": s.name, "description": s.description} for s in list_scenarios()]
 
     @app.post("/api/targets/{effector}", dependencies=writes, summary="Move a free effector's pose goal")
-    def target(effector: str, body: TargetBody):
-        return effector_or_404(effector) or send({"type": "move", "effector": effector, **_plain(body)})
+    def target(effector: Effector, body: TargetBody):
+        return send({"type": "move", "effector": effector, **_plain(body)})
 
     @app.post("/api/velocity/{effector}", dependencies=writes, summary="Stream a twist (renew within 0.2 s)")
-    def velocity(effector: str, body: VelocityBody):
-        return effector_or_404(effector) or send({"type": "velocity", "effector": effector, **_plain(body)})
+    def velocity(effector: Effector, body: VelocityBody):
+        return send({"type": "velocity", "effector": effector, **_plain(body)})
 
     @app.post("/api/contacts/{effector}", dependencies=writes, summary="Enable or disable a contact")
-    def contact(effector: str, body: ContactBody):
-        return effector_or_404(effector) or send({"type": "contact", "effector": effector, **_plain(body)})
+    def contact(effector: Effector, body: ContactBody):
+        return send({"type": "contact", "effector": effector, **_plain(body)})
 
     @app.post("/api/push/{effector}", dependencies=writes, summary="Pushing mode: a normal force (N) or null")
-    def push(effector: str, body: PushBody):
-        return effector_or_404(effector) or send({"type": "push", "effector": effector, **_plain(body, True)})
+    def push(effector: Effector, body: PushBody):
+        return send({"type": "push", "effector": effector, **_plain(body, True)})
 
     @app.post("/api/controller", dependencies=writes, summary="Controller mode")
     def controller(body: ControllerBody):
@@ -235,6 +235,23 @@ def create_app(bridge: Bridge, *, robot: RobotInfo, token: str | None = None,
 
 class _Unauthorised(Exception):
     pass
+
+
+def known_effector(request: Request, effector: str) -> str:
+    """Path check, run before the body is validated: an unknown effector is a 404 whatever the body."""
+    known = request.app.state.effectors
+    if effector not in known:
+        raise _NotFound("effector", f"unknown effector {effector!r}; known: {', '.join(known)}")
+    return effector
+
+
+Effector = Annotated[str, Depends(known_effector)]
+
+
+class _NotFound(Exception):
+    def __init__(self, field: str, message: str):
+        super().__init__(message)
+        self.field, self.message = field, message
 
 
 def _plain(body: BaseModel, keep_none: bool = False) -> dict:

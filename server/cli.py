@@ -239,5 +239,7 @@ def main(argv: list[str] | None = None) -> int:
         return 130
 
 
-if __name__ == "__main__":
-    sys.exit(main())
+if __name__ == "__main__":            # python -m server.cli: run the module's twin so errors match
+    from server.cli import main as _main
+
+    sys.exit(_main())

@@ -93,6 +93,7 @@ def stack(tmp_path_factory):
 def bus(stack):
     with stack.client() as b:
         stack.wait_state(b, settled, timeout=60)
+        stack.wait_alive(b, "robot", "control", "recorder", "api")
         yield b
 
 

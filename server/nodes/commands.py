@@ -85,7 +85,13 @@ class ControllerCommand(ControllerSwitch):
 
 
 class DisturbanceCommand(Disturbance):
+    """``sim.spec.Disturbance`` with the scenario's strict finite numbers (no ``true`` or ``"1"`` for a
+    number; ``Disturbance`` itself coerces them)."""
+
     type: Literal["disturbance"]
+    force: Vec3 = (0.0, 0.0, 0.0)
+    torque: Vec3 = (0.0, 0.0, 0.0)
+    duration: Positive
 
 
 class ResetCommand(_Base):

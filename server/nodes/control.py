@@ -249,7 +249,8 @@ class ControlNode:
     def execute(self, cmd) -> dict:
         """Apply one validated command; raises :class:`CommandRejected`."""
         if cmd.type == "recording":
-            return self._forward(self.keys.recorder_request, cmd, "recording", "no recorder node answered")
+            return self._forward(self.keys.recorder_request, cmd, "recording", "no recorder node answered",
+                                 timeout=10.0)
         if cmd.type == "reset":
             return self._reset(cmd)
         if self.link != "ok":

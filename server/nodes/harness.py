@@ -107,6 +107,15 @@ class LocalStack:
         raise TimeoutError(f"no matching control state within {timeout} s; last: "
                            f"{ {k: last.get(k) for k in ('robot_link', 'time', 'mode')} if last else None}")
 
+    @staticmethod
+    def wait_alive(bus: Bus, *nodes: str, timeout: float = 60.0) -> None:
+        """Until every node in ``nodes`` holds its liveliness token (TimeoutError after ``timeout`` s)."""
+        deadline = time.monotonic() + timeout
+        while not set(nodes) <= bus.alive(timeout=0.5):
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"nodes not alive after {timeout} s: {set(nodes) - bus.alive()}")
+            time.sleep(0.1)
+
     def close(self) -> None:
         for name in list(self.procs)[::-1]:
             self.stop(name)
