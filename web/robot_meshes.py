@@ -74,6 +74,8 @@ def _visual_meshes(model: pin.Model, urdf_path: Path, package_dir: Path, cell: f
 class RobotMeshes:
     """The robot's visual meshes under ``root``; :meth:`update` poses them from ``q``.
 
+    The joint frames form the kinematic tree (``<root>/j1/j2/…``), each placed relative to its
+    parent (``liMi``), so an update sends only the joints that moved (the free-flyer is ``j1``).
     ``color``/``opacity`` override the URDF colours (the translucent ghost of the desired posture).
     """
 
@@ -85,14 +87,19 @@ class RobotMeshes:
         self.root = root
         self._last_q: np.ndarray | None = None
         self._root = server.scene.add_frame(root, show_axes=False)
+        paths = {0: root}
         self._frames: dict[int, viser.FrameHandle] = {}
+        self._q_slices: dict[int, slice] = {}
+        for j in range(1, model.njoints):
+            paths[j] = f"{paths[model.parents[j]]}/j{j}"
+            self._frames[j] = server.scene.add_frame(paths[j], show_axes=False)
+            jm = model.joints[j]
+            self._q_slices[j] = slice(jm.idx_q, jm.idx_q + jm.nq)
         self.triangles = 0
         for name, joint, placement, mesh, prim, rgba in _visual_meshes(model, urdf_path, package_dir, cell):
-            if joint not in self._frames:
-                self._frames[joint] = server.scene.add_frame(f"{root}/j{joint}", show_axes=False)
             rgb = tuple(int(255 * c) for c in rgba[:3]) if color is None else color
             kw = dict(wxyz=mat_to_wxyz(placement.rotation), position=placement.translation)
-            node = f"{root}/j{joint}/{name}"
+            node = f"{paths[joint]}/{name}"
             if mesh is not None:
                 server.scene.add_mesh_simple(node, np.asarray(mesh[0], np.float32), np.asarray(mesh[1], np.uint32),
                                              color=rgb, opacity=opacity, cast_shadow=False, receive_shadow=False,
@@ -119,14 +126,21 @@ class RobotMeshes:
         q = np.asarray(q, float)
         if q.shape != (self.model.nq,) or not np.all(np.isfinite(q)):
             return False
-        if self._last_q is not None and np.allclose(q, self._last_q, atol=TOLERANCE, rtol=0):
+        last = self._last_q
+        moved = np.ones(len(q), bool) if last is None else np.abs(q - last) > TOLERANCE
+        if not moved.any():
             return True
         q = q.copy()
         q[3:7] /= max(np.linalg.norm(q[3:7]), 1e-12)
         pin.forwardKinematics(self.model, self.data, q)
-        for joint, frame in self._frames.items():
-            M = self.data.oMi[joint]
+        sent = last.copy() if last is not None else q.copy()
+        for j, frame in self._frames.items():
+            sl = self._q_slices[j]
+            if last is not None and not moved[sl].any():
+                continue
+            M = self.data.liMi[j]
             frame.wxyz = mat_to_wxyz(M.rotation)
             frame.position = M.translation.copy()
-        self._last_q = q
+            sent[sl] = q[sl]
+        self._last_q = sent
         return True
