@@ -94,6 +94,16 @@ class Bridge:
         with self._lock:
             (self.nodes.add if sample.kind == zenoh.SampleKind.PUT else self.nodes.discard)(node)
 
+    def alive(self) -> set[str]:
+        """The nodes holding a liveliness token: the subscriber's view, refreshed by a query."""
+        try:
+            nodes = self.bus.alive(timeout=0.5)
+        except zenoh.ZError:
+            nodes = set()
+        with self._lock:
+            self.nodes |= nodes
+            return set(self.nodes) if not nodes else nodes
+
     def state(self) -> bytes | None:
         return self.state_raw if time.monotonic() - self.state_time < STATE_MAX_AGE else None
 
@@ -160,7 +170,8 @@ def create_app(bridge: Bridge, *, robot: RobotInfo, token: str | None = None,
         raw = bridge.state()
         state = json.loads(raw) if raw else None
         link = state.get("robot_link") if state else None
-        return {"ok": bool(state) and link == "ok", "protocol": PROTOCOL, "nodes": sorted(bridge.nodes),
+        nodes = bridge.alive()
+        return {"ok": bool(state) and link == "ok", "protocol": PROTOCOL, "nodes": sorted(nodes),
                 "control": state is not None, "robot_link": link,
                 "state_age_s": None if not bridge.state_time else time.monotonic() - bridge.state_time}
 

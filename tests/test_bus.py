@@ -1,0 +1,95 @@
+"""The Zenoh layer in one process: configurations, a hub and its clients, queries, liveliness."""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from server.bus import DEFAULT_ENDPOINT, Bus, BusUnavailable, Latest, make_config, query_json, serve_queries
+from server.nodes.harness import free_port
+from server.protocol import ok_reply
+
+pytestmark = pytest.mark.timeout(60)
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_default_configs_stay_on_loopback_without_scouting():
+    client = make_config()
+    assert json.loads(client.get_json("mode")) == "client"
+    assert json.loads(client.get_json("connect/endpoints")) == [DEFAULT_ENDPOINT] == ["tcp/127.0.0.1:7448"]
+    hub = make_config(listen=["tcp/127.0.0.1:7999"])
+    assert json.loads(hub.get_json("mode")) == "peer"
+    assert json.loads(hub.get_json("listen/endpoints")) == ["tcp/127.0.0.1:7999"]
+    for conf in (client, hub):
+        assert json.loads(conf.get_json("scouting/multicast/enabled")) is False
+        assert json.loads(conf.get_json("scouting/gossip/enabled")) is False
+
+
+def test_the_multi_machine_config_is_a_client_of_a_router():
+    conf = make_config(config_file=ROOT / "docs" / "zenoh-multi-machine.json5")
+    assert json.loads(conf.get_json("mode")) == "client"
+    assert json.loads(conf.get_json("connect/endpoints")) == ["tcp/192.168.1.10:7447"]
+    assert json.loads(conf.get_json("scouting/multicast/enabled")) is False
+
+
+def test_no_hub_is_a_clear_error():
+    t0 = time.monotonic()
+    with pytest.raises(BusUnavailable, match="no Zenoh hub reachable at tcp/127.0.0.1:"):
+        Bus("robot", connect=[f"tcp/127.0.0.1:{free_port()}"], timeout=0.5)
+    assert time.monotonic() - t0 < 5.0
+
+
+def test_clients_of_a_hub_talk_through_it():
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    with Bus("bus", "t", listen=[endpoint]) as hub, Bus("robot", "t", connect=[endpoint]) as a, \
+            Bus("control", "t", connect=[endpoint]) as b:
+        got = Latest()
+        sub = b.session.declare_subscriber("t/robot/sensors", zenoh.handlers.RingChannel(1))
+        seen = b.session.declare_subscriber("t/robot/truth", lambda s: got.put(s.payload.to_bytes()))
+        serve_queries(a.session, "t/robot/info", lambda q: ok_reply("info", {"asked": query_json(q)}))
+        pub = a.frame_publisher("t/robot/sensors")
+        time.sleep(0.5)
+        for i in range(5):
+            pub.put(bytes([i]))
+            time.sleep(0.01)
+        sample = sub.recv()                       # RingChannel(1): the newest only
+        assert sample.payload.to_bytes() == bytes([4])
+        Bus.put_json(a.json_publisher("t/robot/truth"), {"x": 1})
+        assert json.loads(got.wait_newer(0, 2.0)) == {"x": 1} and got.count == 1
+        reply = b.request("t/robot/info", {"q": 2}, timeout=2.0)
+        assert reply == {"ok": True, "protocol": 1, "type": "info", "result": {"asked": {"q": 2}}}
+        assert b.request("t/nobody", timeout=0.5) is None
+        assert {"bus", "robot", "control"} <= b.alive()
+        assert hub.keys.prefix == "t"
+        seen.undeclare()
+
+
+def test_a_blocked_recv_ends_when_the_session_closes():
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    bus = Bus("", "t", listen=[endpoint])
+    sub = bus.session.declare_subscriber("t/x", zenoh.handlers.RingChannel(1))
+    out = []
+
+    def wait():
+        try:
+            sub.recv()
+        except zenoh.ZError as exc:
+            out.append(str(exc))
+    th = threading.Thread(target=wait)
+    th.start()
+    time.sleep(0.2)
+    bus.close()
+    th.join(2.0)
+    assert not th.is_alive() and out and "closed" in out[0]
+
+
+def test_latest_slot_waits_and_times_out():
+    slot = Latest()
+    assert slot.wait_newer(0, 0.05) is None and slot.age() == float("inf")
+    threading.Timer(0.05, slot.put, args=("v",)).start()
+    assert slot.wait_newer(0, 2.0) == "v" and slot.count == 1 and slot.age() < 1.0

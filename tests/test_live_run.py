@@ -1,0 +1,83 @@
+"""``seiko run``: every node as a child process, URLs printed, a crashed node restarted, clean stop.
+
+Also runs ``examples/bus_client.py`` against it (read the state, send a command, print the reply).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import pytest
+
+from server.nodes.harness import free_port
+
+pytestmark = pytest.mark.timeout(300)
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def health(port: int) -> dict | None:
+    try:
+        with urllib.request.urlopen(f"http://127.0.0.1:{port}/api/health", timeout=5) as r:
+            return json.loads(r.read())
+    except OSError:
+        return None
+
+
+def wait_health(port: int, predicate, timeout: float = 120.0) -> dict:
+    deadline = time.monotonic() + timeout
+    last = None
+    while time.monotonic() < deadline:
+        last = health(port)
+        if last and predicate(last):
+            return last
+        time.sleep(0.5)
+    raise TimeoutError(f"health never matched: {last}")
+
+
+def test_seiko_run_starts_restarts_and_stops_everything(tmp_path):
+    bus_port, api_port, web_port = free_port(), free_port(), free_port()
+    prefix = f"run{os.getpid()}"
+    log = open(tmp_path / "run.log", "w+")               # noqa: SIM115 - read back below
+    proc = subprocess.Popen([sys.executable, "-m", "server.cli", "run", "--bus-port", str(bus_port), "--api-port",
+                             str(api_port), "--web-port", str(web_port), "--prefix", prefix,
+                             "--recordings-dir", str(tmp_path / "rec")], stdout=log, stderr=subprocess.STDOUT,
+                            env={**os.environ, "OPENBLAS_NUM_THREADS": "1"})
+    try:
+        h = wait_health(api_port, lambda h: h["ok"] and {"robot", "control", "api", "recorder"} <= set(h["nodes"]))
+        assert h["robot_link"] == "ok" and "bus" in h["nodes"]
+        out = (tmp_path / "run.log").read_text()
+        assert f"api     http://127.0.0.1:{api_port}/api" in out and f"bus     tcp/127.0.0.1:{bus_port}" in out
+        assert re.search(r"web     (http://127\.0\.0\.1:\d+|not installed)", out)
+        pids = dict(re.findall(r"(\w+) \(pid (\d+)\)", out))
+
+        client = subprocess.run([sys.executable, str(ROOT / "examples" / "bus_client.py"), "--connect",
+                                 f"tcp/127.0.0.1:{bus_port}", "--prefix", prefix], capture_output=True, text=True,
+                                timeout=60)
+        assert client.returncode == 0, client.stdout + client.stderr
+        assert "robot talos: 32 joints" in client.stdout and "reply   {'ok': True" in client.stdout
+        assert re.search(r"sole normal forces \[\d+\.\d, \d+\.\d\] N", client.stdout)
+
+        os.kill(int(pids["robot"]), signal.SIGKILL)       # a crash of one node: the others go on
+        time.sleep(0.3)
+        h = health(api_port)
+        assert h is not None and h["control"] is True and h["robot_link"] == "lost"
+        wait_health(api_port, lambda h: h["ok"] and "robot" in h["nodes"], timeout=90)
+        assert "robot exited with code -9; restarting" in (tmp_path / "run.log").read_text()
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        code = proc.wait(30)
+        log.close()
+    assert code == 0
+    out = (tmp_path / "run.log").read_text()
+    assert "seiko run: stopped" in out
+    for pid in (int(p) for p in pids.values()):
+        with pytest.raises(ProcessLookupError):
+            os.kill(pid, 0)
