@@ -6,7 +6,7 @@ SCENARIO ?= left_hand_reach
 export OPENBLAS_NUM_THREADS ?= 1
 export OMP_NUM_THREADS ?= 1
 
-.PHONY: setup run test bench lint clean
+.PHONY: setup run scenario test chromium bench lint clean
 
 $(BIN)/seiko: pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -16,17 +16,29 @@ $(BIN)/seiko: pyproject.toml
 
 setup: $(BIN)/seiko
 
-## Run the main job: a shipped scenario, written to out/<scenario>.rrd and out/<scenario>.json
+## Start the app: simulated robot, 500 Hz control loop, web UI and HTTP API on loopback (prints the URLs)
 run: setup
+	$(BIN)/seiko run $(RUN_ARGS)
+
+## Run a shipped scenario headless, written to out/<scenario>.rrd and out/<scenario>.json
+scenario: setup
 	mkdir -p out
 	$(BIN)/seiko scenario run $(SCENARIO) --record out/$(SCENARIO).rrd --metrics out/$(SCENARIO).json
 
-## Set up and pass the tests
-test: setup
+## Debian's chromium for the browser end-to-end test
+chromium:
+	bash scripts/install_chromium.sh
+
+## Set up and pass the tests (pytest's "no tests collected", exit 5, fails like any other error)
+test: setup chromium
 	$(BIN)/python -m pytest -q
 
 bench: setup
 	$(BIN)/python bench/bench_retargeting.py
+	$(BIN)/python bench/bench_sim.py
+	$(BIN)/python bench/bench_controller.py
+	$(BIN)/python bench/bench_closed_loop.py
+	$(BIN)/python bench/bench_damping.py
 
 lint: setup
 	$(BIN)/ruff check controller sim server web tests bench
