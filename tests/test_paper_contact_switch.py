@@ -20,6 +20,8 @@ ENABLE = 18.0        # s, re-enabled
 STEP_WINDOW = 0.05   # s, window of the "step" measure (25 control ticks)
 
 
+# the seiko-only and open-loop-only tests come first: each mode's run is then made in the setup of
+# its own first test (pytest-timeout counts a test's fixture setup)
 @pytest.fixture(scope="module")
 def seiko():
     return run("contact_switch", "seiko")
@@ -57,6 +59,32 @@ def ramp_rms(runner) -> float:
     return float(np.sqrt(np.mean(err ** 2)))
 
 
+def test_seiko_measured_force_follows_the_ramp(seiko):
+    assert ramp_rms(seiko) < 25.0                                # N (measured ≈ 14 N)
+    # at the removal the foot carries almost nothing: the controller already unloaded it
+    f = series(seiko, "right_foot", 2)
+    t_rm = removal_time(seiko)
+    assert abs(f[window(seiko, t_rm - 0.1, t_rm)].mean()) < 30.0   # N
+
+
+def test_foot_is_lifted_and_reloaded(seiko):
+    rt_lift = series(seiko, "right_foot", 2)[window(seiko, LIFT_END, 14.0)]
+    # in the air the ankle sensor reads minus the weight of the foot below it (1.60 kg ≈ −15.7 N)
+    assert rt_lift.mean() == pytest.approx(-15.7, abs=3.0)
+    # re-enabled: the load ramps up again and the measured force follows it at the end
+    end = window(seiko, 24.0, 26.0)
+    d, f = series(seiko, "right_foot", 2, "desired")[end], series(seiko, "right_foot", 2)[end]
+    assert d.mean() > 300.0                                       # N
+    assert np.sqrt(np.mean((f - d) ** 2)) < 40.0                  # N (≈ 19 N)
+
+
+def test_open_loop_force_stays_high_while_the_desired_ramps_down(open_loop):
+    assert ramp_rms(open_loop) > 150.0                           # N (measured ≈ 204 N)
+    f = series(open_loop, "right_foot", 2)
+    # just before the lift the desired force has been 0 N for > 1 s, the measured one is ≫ 0
+    assert f[window(open_loop, LIFT - 0.5, LIFT)].mean() > 250.0   # N
+
+
 def test_both_modes_run_the_whole_sequence_and_stay_up(seiko, open_loop):
     for r in (seiko, open_loop):
         m = r.metrics_at_end
@@ -79,21 +107,6 @@ def test_desired_ramp_is_the_same_in_both_modes(seiko, open_loop):
         slope = np.polyfit(t[ramp], d[ramp], 1)[0]
         assert slope == pytest.approx(-60.0, abs=1.0)             # N/s
         assert d[window(r, removal_time(r) + 0.1, LIFT)].max() == pytest.approx(0.0, abs=1e-6)
-
-
-def test_seiko_measured_force_follows_the_ramp(seiko):
-    assert ramp_rms(seiko) < 25.0                                # N (measured ≈ 14 N)
-    # at the removal the foot carries almost nothing: the controller already unloaded it
-    f = series(seiko, "right_foot", 2)
-    t_rm = removal_time(seiko)
-    assert abs(f[window(seiko, t_rm - 0.1, t_rm)].mean()) < 30.0   # N
-
-
-def test_open_loop_force_stays_high_while_the_desired_ramps_down(open_loop):
-    assert ramp_rms(open_loop) > 150.0                           # N (measured ≈ 204 N)
-    f = series(open_loop, "right_foot", 2)
-    # just before the lift the desired force has been 0 N for > 1 s, the measured one is ≫ 0
-    assert f[window(open_loop, LIFT - 0.5, LIFT)].mean() > 250.0   # N
 
 
 def lift_off_drop(runner) -> float:
@@ -129,14 +142,3 @@ def test_touchdown_is_soft_with_seiko(seiko, open_loop):
     touch = window(seiko, 14.0, ENABLE)
     assert series(seiko, "right_foot", 2)[touch].max() < 80.0            # N
     assert series(open_loop, "right_foot", 2)[touch].max() > 250.0       # N
-
-
-def test_foot_is_lifted_and_reloaded(seiko):
-    rt_lift = series(seiko, "right_foot", 2)[window(seiko, LIFT_END, 14.0)]
-    # in the air the ankle sensor reads minus the weight of the foot below it (1.60 kg ≈ −15.7 N)
-    assert rt_lift.mean() == pytest.approx(-15.7, abs=3.0)
-    # re-enabled: the load ramps up again and the measured force follows it at the end
-    end = window(seiko, 24.0, 26.0)
-    d, f = series(seiko, "right_foot", 2, "desired")[end], series(seiko, "right_foot", 2)[end]
-    assert d.mean() > 300.0                                       # N
-    assert np.sqrt(np.mean((f - d) ** 2)) < 40.0                  # N (≈ 19 N)
