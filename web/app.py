@@ -9,7 +9,8 @@ and the world (``P/robot/world``), and sends every operator action as a ``P/cont
 
 Threads: Zenoh's callbacks fill the bus client's slots; viser's callbacks queue commands; one
 sender thread sends them; one world thread fetches ``P/robot/world``; and the UI loop here, at
-``--rate`` Hz, mutates the viser handles (the 3D scene every tick, the plots at ``PLOT_HZ``).
+``--rate`` Hz, mutates the viser handles (the 3D scene every tick, the text panels at ``PANEL_HZ``
+and the plots at ``PLOT_HZ``).
 """
 
 from __future__ import annotations
@@ -28,7 +29,8 @@ import time  # noqa: E402
 from web import keys  # noqa: E402
 
 log = logging.getLogger("web")
-PLOT_HZ = 5.0
+PLOT_HZ = 4.0
+PANEL_HZ = 5.0
 #: Accepted replies of these streamed commands update the reply line without a notification.
 QUIET_TYPES = ("move", "push", "velocity")
 
@@ -44,7 +46,8 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="be a peer listening on ENDPOINT instead of a client of the hub")
     p.add_argument("--prefix", default=keys.DEFAULT_PREFIX, help="key prefix P (default seiko)")
     p.add_argument("--robot", default="talos", help="robot config (for the meshes and effectors; default talos)")
-    p.add_argument("--rate", type=float, default=25.0, help="UI update rate, Hz (default 25)")
+    p.add_argument("--rate", type=float, default=float(os.environ.get("SEIKO_WEB_RATE", 25.0)),
+                   help="3D scene updates per second (default 25, or env SEIKO_WEB_RATE)")
     p.add_argument("--quiet", action="store_true", help="no viser banner")
     return p.parse_args(argv)
 
@@ -118,6 +121,7 @@ class WebApp:
         self.stop = threading.Event()
         self._world_seq = 0
         self._robot_alive = False
+        self._last_seq, self._last_panel, self._last_plot = -1, 0.0, 0.0
 
     @property
     def url(self) -> str:
@@ -128,16 +132,17 @@ class WebApp:
     def run(self) -> None:
         self.world.start()
         period = 1.0 / max(self.args.rate, 1.0)
-        last_plot, last_seq = 0.0, -1
         while not self.stop.is_set():
             t0 = time.monotonic()
             try:
-                last_plot, last_seq = self._tick(t0, last_plot, last_seq)
+                self._tick(t0)
             except Exception:   # noqa: BLE001 - a bad payload must not kill the UI
                 log.exception("UI update failed")
             self.stop.wait(max(0.0, period - (time.monotonic() - t0)))
 
-    def _tick(self, now: float, last_plot: float, last_seq: int) -> tuple[float, int]:
+    def _tick(self, now: float) -> None:
+        """One UI update: replies, events, liveliness and the 3D scene every tick; the text panels
+        at ``PANEL_HZ`` and the plots at ``PLOT_HZ`` (GUI updates re-layout the page)."""
         for reply in self.bus.pop_replies():
             self.status.show_reply(reply, notify=not reply.ok or reply.command.get("type") not in QUIET_TYPES)
             if reply.ok and reply.command.get("type") == "reset":
@@ -155,19 +160,21 @@ class WebApp:
             self.scene.set_world(world)
         _, truth, _ = self.bus.latest("truth")
         seq, state, age = self.bus.latest("state")
-        _, status, _ = self.bus.latest("status")
         self.scene.update(truth, state, show_ghost=self.targets.show_ghost.value)
-        self.status.update(alive, state, age, truth, status)
-        self.contacts.update(state)
-        self.targets.update(state)
-        self.control.update(state)
-        if state is not None and seq != last_seq:
+        self.status.update_connection(alive)
+        if state is not None and seq != self._last_seq:
             self.plots.add(state)
-            last_seq = seq
-        if now - last_plot >= 1.0 / PLOT_HZ:
+            self._last_seq = seq
+        if now - self._last_panel >= 1.0 / PANEL_HZ:
+            self._last_panel = now
+            _, status, _ = self.bus.latest("status")
+            self.status.update(state, age, truth, status)
+            self.contacts.update(state)
+            self.targets.update(state)
+            self.control.update(state)
+        if now - self._last_plot >= 1.0 / PLOT_HZ:
+            self._last_plot = now
             self.plots.refresh(state)
-            last_plot = now
-        return last_plot, last_seq
 
     def close(self) -> None:
         self.stop.set()

@@ -10,9 +10,9 @@ visual geometry is a child mesh at its fixed placement in that joint's frame. On
 the joint frames (33 on Talos), and only when the posture moved by more than ``TOLERANCE``: viser
 renders on demand, so an idle robot costs the browser nothing.
 
-The meshes are simplified by vertex clustering (``cell`` m): Talos' 159 k triangles become ≈ 90 k at
-8 mm, which keeps software WebGL (headless Chromium, machines without a GPU) responsive; the
-translucent ghost uses a coarser cell.
+The meshes are simplified by vertex clustering (``cell`` m): Talos' 159 k triangles become ≈ 71 k at
+1 cm, which keeps software WebGL (headless Chromium, machines without a GPU) responsive; the
+translucent ghost uses 2 cm (28 k).
 """
 
 from __future__ import annotations
@@ -81,7 +81,7 @@ class RobotMeshes:
 
     def __init__(self, server: viser.ViserServer, model: pin.Model, urdf_path: Path, package_dir: Path,
                  root: str, color: tuple[int, int, int] | None = None, opacity: float | None = None,
-                 cell: float = 0.008):
+                 cell: float = 0.01):
         self.model = model
         self.data = model.createData()
         self.root = root

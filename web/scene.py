@@ -36,7 +36,7 @@ ACTIVE_PHASES = ("enabling", "enabled", "disabling")
 class SceneView:
     """Owns every scene node; ``send`` queues a teleop command (the gizmos use it)."""
 
-    def __init__(self, server: viser.ViserServer, robot: Robot, send, ghost_opacity: float = 0.35):
+    def __init__(self, server: viser.ViserServer, robot: Robot, send, ghost_opacity: float = 0.25):
         self.server = server
         self.robot = robot
         scene = server.scene
@@ -45,7 +45,7 @@ class SceneView:
         scene.add_grid("/floor", width=6.0, height=6.0, plane="xy", cell_size=0.25, section_size=1.0)
         self.body = RobotMeshes(server, robot.model, robot.urdf_path, robot.package_dir, "/robot")
         self.ghost = RobotMeshes(server, robot.model, robot.urdf_path, robot.package_dir, "/ghost",
-                                 color=GHOST_RGB, opacity=ghost_opacity, cell=0.015)
+                                 color=GHOST_RGB, opacity=ghost_opacity, cell=0.02)
         self.ghost.visible = False
         self._data = robot.model.createData()
         self._world_nodes: list = []

@@ -53,11 +53,12 @@ class StatusPanel:
         self._events: collections.deque[str] = collections.deque(maxlen=6)
         self.last_reply: Reply | None = None
 
-    def update(self, alive: set[str], state: dict | None, state_age: float, truth: dict | None,
-               status: dict | None) -> None:
+    def update_connection(self, alive: set[str]) -> None:
         content = indicator_html(alive)
         if self.connection.content != content:
             self.connection.content = content
+
+    def update(self, state: dict | None, state_age: float, truth: dict | None, status: dict | None) -> None:
         lines = []
         if state is not None:
             stale = state_age > 1.0
