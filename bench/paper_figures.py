@@ -22,6 +22,7 @@ import numpy as np  # noqa: E402
 
 from controller import load_robot  # noqa: E402
 from server.runner import ScenarioRunner  # noqa: E402
+from server.scenario import load_scenario  # noqa: E402
 
 OUT = Path(__file__).resolve().parents[1] / "docs" / "figures"
 COMPONENTS = {"fx": 0, "fy": 1, "fz": 2}
@@ -49,7 +50,16 @@ FIGURES: dict[str, tuple[tuple[str, ...], list[tuple[str, str]], str]] = {
 
 
 def run(name: str, mode: str) -> ScenarioRunner:
-    runner = ScenarioRunner(name, robot=load_robot(), controller=mode)
+    """Run ``name`` with ``mode``: a scenario that switches controller mid-run (``controller``
+    events, e.g. open loop first) keeps its start and switches to ``mode`` instead."""
+    scn = load_scenario(name)
+    switches = [e for e in scn.events if e.kind == "controller"]
+    if switches:
+        events = [e.model_copy(update={"controller": e.action.model_copy(update={"mode": mode})})
+                  if e.kind == "controller" else e for e in scn.events]
+        runner = ScenarioRunner(scn.model_copy(update={"events": events}), robot=load_robot())
+    else:
+        runner = ScenarioRunner(scn, robot=load_robot(), controller=mode)
     runner.metrics_at_end = runner.run()
     return runner
 
