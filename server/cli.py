@@ -162,12 +162,16 @@ def _add_live(sub: argparse._SubParsersAction) -> None:
     run.add_argument("--rerun-serve", action="store_true", help="stream the live state to Rerun's web viewer")
     run.add_argument("--rerun-web-port", type=int, default=9090, help="Rerun web viewer port (default: %(default)s)")
     run.add_argument("--no-restart", action="store_true", help="do not restart a node that dies")
+    run.add_argument("--realtime", choices=("fifo", "nice", "off"), default="fifo",
+                     help="scheduling of the hub, robot and control (default: SCHED_FIFO 10, else nice -10)")
     run.set_defaults(func=_live("run"))
 
     bus = sub.add_parser("bus", help="the bus hub alone: a Zenoh peer listening on loopback")
     bus.add_argument("--host", default="127.0.0.1")
     bus.add_argument("--port", type=int, default=DEFAULT_PORT)
     bus.add_argument("--prefix", default=DEFAULT_PREFIX)
+    bus.add_argument("--realtime", choices=("fifo", "nice", "off"), default="fifo",
+                     help="scheduling of the hub (it routes the 500 Hz streams; default SCHED_FIFO 10)")
     bus.set_defaults(func=_live("bus"))
 
     def node(name: str, help: str, scenario: bool = True):
@@ -182,6 +186,9 @@ def _add_live(sub: argparse._SubParsersAction) -> None:
     robot = node("robot", "the simulated robot node (500 Hz, real time)")
     control = node("control", "the control node (ControlPipeline on the robot's sensor stream)")
     control.add_argument("--controller", choices=LIVE_MODES, default="seiko")
+    robot.add_argument("--command-wait", type=float, default=0.3, metavar="MS",
+                       help="wait up to MS ms into a period for the command answering the previous frame "
+                            "(default 0.3)")
     for p in (robot, control):
         p.add_argument("--realtime", choices=("fifo", "nice", "off"), default="fifo",
                        help="scheduling of the 500 Hz loop: SCHED_FIFO 10 (default; falls back to nice -10), "

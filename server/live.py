@@ -41,7 +41,7 @@ def say(node: str, text: str) -> None:
 RT_PRIORITY, NICE = 10, -10
 
 
-def _realtime_process(policy: str = "fifo") -> str:
+def realtime_process(policy: str = "fifo") -> str:
     """Make a 500 Hz node's process (and the Zenoh threads it starts later) preempt ordinary jobs.
 
     ``fifo``: ``SCHED_FIFO`` priority 10 (the node sleeps between periods, so it cannot starve the
@@ -75,10 +75,11 @@ def _scenario(name):
 # --- one node per process ------------------------------------------------------------------------
 def cmd_bus(args) -> int:
     from server.bus import Bus
+    priority = realtime_process(args.realtime)     # the hub routes the 500 Hz streams
     stop = stop_on_signals()
     endpoint = f"tcp/{args.host}:{args.port}"
     bus = Bus("bus", args.prefix, listen=[endpoint])
-    say("bus", f"hub listening on {endpoint} (prefix {args.prefix})")
+    say("bus", f"hub listening on {endpoint} (prefix {args.prefix}, {priority})")
     stop.wait()
     bus.close()
     return 0
@@ -88,11 +89,11 @@ def cmd_robot(args) -> int:
     from controller import load_robot
     from server.bus import bus_from_args
     from server.nodes.robot import RobotNode
-    priority = _realtime_process(args.realtime)
+    priority = realtime_process(args.realtime)
     stop = stop_on_signals()
     robot, scenario = load_robot(args.robot), _scenario(args.scenario)
     bus = bus_from_args("robot", args)
-    node = RobotNode(bus, robot, scenario)
+    node = RobotNode(bus, robot, scenario, command_wait=args.command_wait * 1e-3)
     say("robot", f"simulating {robot.name} at {1 / robot.dt:.0f} Hz (epoch {node.epoch}, "
                  f"scenario {scenario.name if scenario else None}, {priority})")
     try:
@@ -109,7 +110,7 @@ def cmd_control(args) -> int:
     from controller import load_robot
     from server.bus import bus_from_args
     from server.nodes.control import ControlNode
-    priority = _realtime_process(args.realtime)
+    priority = realtime_process(args.realtime)
     stop = stop_on_signals()
     robot, scenario = load_robot(args.robot), _scenario(args.scenario)
     bus = bus_from_args("control", args)
@@ -127,9 +128,10 @@ def cmd_control(args) -> int:
 def cmd_recorder(args) -> int:
     from controller import load_robot
     from server.bus import bus_from_args
-    from server.nodes.recorder import RecorderNode, serve_viewer
+    from server.nodes.recorder import RecorderNode, serve_viewer, warm_up
     stop = stop_on_signals()
     robot = load_robot(args.robot)
+    warm = warm_up(robot, not args.no_meshes)
     bus = bus_from_args("recorder", args)
     url = None
     if args.rerun_serve:
@@ -141,7 +143,8 @@ def cmd_recorder(args) -> int:
         from server.recording import Recorder
         node.active = LiveRecorder(Recorder(args.record, robot, world=node._world(), meshes=not args.no_meshes,
                                             recording_name=args.record.stem), args.record.stem, args.record)
-    say("recorder", f"recordings in {args.recordings_dir}/" + (f", recording to {args.record}" if args.record else ""))
+    say("recorder", f"recordings in {args.recordings_dir}/ (warm-up {warm:.1f} s)"
+        + (f", recording to {args.record}" if args.record else ""))
     try:
         node.run(stop)
     finally:
@@ -213,8 +216,15 @@ def cmd_web(args) -> int:
 
 
 # --- seiko run -----------------------------------------------------------------------------------
-def _die_with_parent() -> None:
-    """In the child: SIGTERM when the supervisor dies (Linux ``prctl(PR_SET_PDEATHSIG)``)."""
+def child_setup() -> None:
+    """In the child, before exec: ordinary scheduling (the hub in this process may be real-time; the
+    robot and control nodes raise their own), and SIGTERM when the supervisor dies (Linux
+    ``prctl(PR_SET_PDEATHSIG)``)."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        os.setpriority(os.PRIO_PROCESS, 0, 0)
+    except (OSError, AttributeError):
+        pass
     try:
         import ctypes
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)
@@ -231,15 +241,16 @@ class Child:
 
     def start(self) -> None:
         self.proc = subprocess.Popen([sys.executable, "-m", "server.cli", *self.argv], start_new_session=True,
-                                     preexec_fn=_die_with_parent)   # noqa: PLW1509 - only prctl, async-signal-safe
+                                     preexec_fn=child_setup)   # noqa: PLW1509 - only prctl, async-signal-safe
         self.down_since = None
 
 
 def children(args, endpoint: str) -> list[Child]:
     bus = ["--prefix", args.prefix, "--connect", endpoint]
     scn = ["--scenario", args.scenario] if args.scenario else []
-    out = [Child("robot", ["robot", *bus, *scn]),
-           Child("control", ["control", *bus, *scn, "--controller", args.controller]),
+    rt = ["--realtime", args.realtime]
+    out = [Child("robot", ["robot", *bus, *scn, *rt]),
+           Child("control", ["control", *bus, *scn, "--controller", args.controller, *rt]),
            Child("recorder", ["recorder", *bus, "--recordings-dir", str(args.recordings_dir)]
                  + (["--record", str(args.record)] if args.record else [])
                  + (["--rerun-serve", "--rerun-web-port", str(args.rerun_web_port)] if args.rerun_serve else [])),
@@ -260,6 +271,7 @@ def cmd_run(args) -> int:
         _scenario(args.scenario)                    # refuse a bad scenario before starting anything
     stop = stop_on_signals()
     endpoint = f"tcp/127.0.0.1:{args.bus_port}"
+    priority = realtime_process(args.realtime) if args.zenoh_config is None else None
     hub = Bus("bus", args.prefix, listen=[endpoint]) if args.zenoh_config is None else None
     if args.zenoh_config is not None:
         endpoint = None
@@ -273,7 +285,8 @@ def cmd_run(args) -> int:
     host = args.host
     print(f"SEIKO Teleop live service ({args.controller} controller"
           + (f", scenario {args.scenario}" if args.scenario else "") + ")", flush=True)
-    print(f"  bus     {endpoint or args.zenoh_config} (prefix {args.prefix})", flush=True)
+    print(f"  bus     {endpoint or args.zenoh_config} (prefix {args.prefix}"
+          + (f", hub {priority}" if priority else "") + ")", flush=True)
     print(f"  api     http://{host}:{args.api_port}/api   (OpenAPI: http://{host}:{args.api_port}/docs)", flush=True)
     if web_available():
         print(f"  web     http://{host}:{args.web_port}", flush=True)

@@ -172,8 +172,21 @@ def floats(v) -> list:
 
 
 def dumps(obj: dict) -> bytes:
-    """Compact JSON bytes, refusing NaN (the protocol carries finite numbers or null only)."""
-    return json.dumps(obj, separators=(",", ":"), allow_nan=False).encode()
+    """Compact JSON bytes; a non-finite number becomes null (the protocol carries no NaN)."""
+    try:
+        return json.dumps(obj, separators=(",", ":"), allow_nan=False).encode()
+    except ValueError:
+        return json.dumps(_sanitize(obj), separators=(",", ":"), allow_nan=False).encode()
+
+
+def _sanitize(obj):
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _sanitize(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_sanitize(v) for v in obj]
+    return obj
 
 
 def ok_reply(kind: str, result: dict | None = None) -> dict:

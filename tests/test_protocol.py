@@ -70,8 +70,7 @@ def test_keys_and_json_helpers():
         with pytest.raises(ValueError, match="prefix"):
             Keys(bad)
     assert floats([1.0, math.nan, math.inf]) == [1.0, None, None]
-    with pytest.raises(ValueError):
-        dumps({"x": math.nan})
+    assert json.loads(dumps({"x": math.nan, "y": [1.0, {"z": math.inf}]})) == {"x": None, "y": [1.0, {"z": None}]}
     assert json.loads(dumps({"x": [1.5]})) == {"x": [1.5]}
     assert check_protocol({"protocol": 2, "type": "move"})["error"]["field"] == "protocol"
     assert check_protocol({"protocol": 1}) is None

@@ -138,7 +138,7 @@ class ControlNode:
                       s.declare_subscriber(self.keys.recorder_status, lambda smp: self.recorder_status.put(
                           smp.payload.to_bytes()))]
         self._servers = [serve_queries(s, self.keys.control_command, self._command, "control commands"),
-                         serve_queries(s, f"{self.keys.prefix}/control/stats", lambda q: self.stats(), "stats")]
+                         serve_queries(s, f"{self.keys.prefix}/control/stats", self._stats_query, "stats")]
 
     # --- (re)initialisation ---------------------------------------------------------------------
     def _new_dispatcher(self) -> None:
@@ -344,10 +344,17 @@ class ControlNode:
             p.estimator.update_read(self.m, rotations)
         return p.estimator.read
 
-    def stats(self) -> dict:
-        """``P/control/stats``: timing over the last 60 s of ticks (ms) and counters."""
+    def stats(self, last: int | None = None) -> dict:
+        """``P/control/stats[?last=N]``: timing over the last N ticks (default 60 s of them, ms) and counters."""
         with self.lock:
-            return {"protocol": PROTOCOL, **self.timing.summary(), "link": self.link, "epoch": self.epoch}
+            return {"protocol": PROTOCOL, **self.timing.summary(last), "link": self.link, "epoch": self.epoch}
+
+    def _stats_query(self, query) -> dict:
+        try:
+            last = int(query.parameters.get("last") or 0) or None
+        except (TypeError, ValueError):
+            last = None
+        return self.stats(last)
 
     def _publisher(self, stop: threading.Event) -> None:
         period, next_state = 1.0 / STATE_RATE_HZ, 0.0

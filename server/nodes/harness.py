@@ -56,7 +56,9 @@ class LocalStack:
         argv += ["--connect", self.endpoint, "--prefix", self.prefix] if bus else ["--prefix", self.prefix]
         log = open(self.log_dir / f"{name}.log", "ab")     # noqa: SIM115 - closed in close()
         self._logs.append(log)
-        self.procs[name] = subprocess.Popen(argv + list(extra), stdout=log, stderr=subprocess.STDOUT, env=self.env)
+        from server.live import child_setup
+        self.procs[name] = subprocess.Popen(argv + list(extra), stdout=log, stderr=subprocess.STDOUT, env=self.env,
+                                            preexec_fn=child_setup)   # noqa: PLW1509 - sched + prctl only
         return self.procs[name]
 
     def stop(self, name: str, sig: int = signal.SIGTERM, timeout: float = 10.0) -> int:

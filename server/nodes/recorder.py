@@ -221,6 +221,17 @@ class RecorderNode:
             self.active = None
 
 
+def warm_up(robot, meshes: bool) -> float:
+    """Open and close a throwaway recording (Rerun's first stream and the mesh model cost seconds);
+    returns the time it took (s). Done before the node announces itself."""
+    import tempfile
+
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory() as tmp:
+        Recorder(Path(tmp) / "warm.rrd", robot, meshes=meshes).close()
+    return time.perf_counter() - t0
+
+
 def served_recorder(robot, url: str, **kwargs) -> Recorder:
     """A :class:`Recorder` whose stream goes to the Rerun gRPC server at ``url`` instead of a file.
 

@@ -1,10 +1,14 @@
 """The robot node: ``sim.Simulation`` paced to wall-clock time at 500 Hz on the bus.
 
-Each period ``k`` (``dt`` = 2 ms, deadline ``t0 + (k+1)·dt``): take the newest joint command frame
-(``P/robot/commands``) if it belongs to this robot's ``epoch``; advance the simulation one control
-period; publish the sensor frame ``k`` (``P/robot/sensors``); sleep until the next deadline. A tick
-whose work ends after its deadline is a *deadline miss*; a period that starts without the command
-answering the previous sensor frame is a *late command* (the control loop missed its deadline).
+Each period ``k`` (``dt`` = 2 ms, starting at ``t0 + k·dt``): take the newest joint command
+(``P/robot/commands``, this robot's ``epoch``), waiting up to 0.3 ms into the period for the one
+answering sensor frame ``k − 1``; step the simulation one control period; publish sensor frame
+``k`` (``P/robot/sensors``); sleep until the next period. The control loop thus has one period
+(≈ 1.9 ms after the frame is out) to answer. A period whose step ends after ``t0 + (k+1)·dt`` is a
+*deadline miss*; a period stepped without the command answering the previous frame is a *late
+command* (the newest command is used, one period older). A period that ends more than half a
+period late restarts the schedule from now (``resyncs``): the simulation pauses rather than
+stepping periods back to back, which would outrun the control loop.
 With no command for 50 ms the servos keep the last command and the node reports ``holding``.
 
 A hardware driver replaces this module by serving the same keys (``docs/protocol.md``).
@@ -19,9 +23,8 @@ import time
 from collections import deque
 
 import numpy as np
-import zenoh
 
-from server.bus import Bus, query_json, serve_queries
+from server.bus import Bus, Latest, query_json, serve_queries
 from server.protocol import (
     COMMAND_MAGIC,
     FLAG_FELL,
@@ -40,7 +43,8 @@ from server.protocol import (
 
 TRUTH_EVERY = 10          # ticks between P/robot/truth messages (50 Hz)
 STATUS_EVERY = 50         # ticks between P/robot/status messages (10 Hz)
-RESYNC_PERIODS = 25       # behind by more than this many periods: restart the schedule (s lost, counted)
+COMMAND_WAIT_S = 0.0003  # s into a period to wait for the command answering the previous frame
+RESYNC_LAG = 0.5          # periods behind schedule after which the schedule restarts from now (counted)
 
 
 class TickStats:
@@ -77,11 +81,12 @@ def make_simulation(robot, scenario=None):
 class RobotNode:
     """The simulated robot on the bus. ``run(stop)`` loops until the ``threading.Event`` is set."""
 
-    def __init__(self, bus: Bus, robot, scenario=None, *, stale_after: float = LINK_TIMEOUT_S):
+    def __init__(self, bus: Bus, robot, scenario=None, *, stale_after: float = LINK_TIMEOUT_S,
+                 command_wait: float = COMMAND_WAIT_S):
         self.bus, self.robot, self.scenario = bus, robot, scenario
         self.keys = bus.keys
         self.dt = robot.dt
-        self.stale_after = stale_after
+        self.stale_after, self.command_wait = stale_after, command_wait
         self.layout = SensorLayout.from_robot(robot)
         self.sensor_frame = FrameWriter(SENSOR_MAGIC, self.layout.values)
         self.sim = make_simulation(robot, scenario)
@@ -100,7 +105,9 @@ class RobotNode:
         self.pub_sensors = bus.frame_publisher(self.keys.robot_sensors)
         self.pub_truth = bus.json_publisher(self.keys.robot_truth)
         self.pub_status = bus.json_publisher(self.keys.robot_status)
-        self.sub_commands = s.declare_subscriber(self.keys.robot_commands, zenoh.handlers.RingChannel(1))
+        self.commands, self._command_count = Latest(), 0          # callback → latest command frame (bytes)
+        self.sub_commands = s.declare_subscriber(self.keys.robot_commands,
+                                                 lambda smp: self.commands.put(smp.payload.to_bytes()))
         self._servers = [serve_queries(s, self.keys.robot_info, lambda q: self.info(), "robot info"),
                          serve_queries(s, self.keys.robot_world, lambda q: self.world(), "robot world"),
                          serve_queries(s, self.keys.robot_request, self._request, "robot request")]
@@ -191,22 +198,31 @@ class RobotNode:
             done.set()
 
     # --- the loop -------------------------------------------------------------------------
-    def _take_command(self, now: float) -> None:
-        sample = self.sub_commands.try_recv()
-        if sample is not None:
-            try:
-                frame = read_frame(sample.payload.to_bytes(), COMMAND_MAGIC, self.robot.n)
-            except FrameError:
-                frame = None
-            if frame is not None and frame.epoch == self.epoch and np.all(np.isfinite(frame.values)):
-                self.sim.set_joint_commands(frame.values)
-                self.last_command_time, self.commands_received = now, self.commands_received + 1
-                if not self.holding and frame.seq != self.seq - 1:
-                    self.late_commands += 1
-                self.last_command_seq = frame.seq
-            elif not self.holding:
-                self.late_commands += 1
-        elif not self.holding:
+    def _take_command(self, now: float, deadline: float) -> None:
+        """Apply the newest command of this epoch, waiting until ``deadline`` (``perf_counter`` s) for
+        the one answering the last frame published. Not getting that one in time is a *late command*
+        (the step uses the newest command there is, one period older)."""
+        wanted = self.seq - 1
+        if self.holding:
+            deadline = 0.0
+        got = False
+        while True:
+            count = self.commands.count
+            if count != self._command_count:
+                self._command_count = count
+                try:
+                    frame = read_frame(self.commands.peek(), COMMAND_MAGIC, self.robot.n)
+                except FrameError:
+                    frame = None
+                if frame is not None and frame.epoch == self.epoch and np.all(np.isfinite(frame.values)):
+                    self.sim.set_joint_commands(frame.values)
+                    self.last_command_time, self.commands_received = now, self.commands_received + 1
+                    self.last_command_seq = frame.seq
+                    got = frame.seq == wanted
+            remaining = deadline - time.perf_counter()
+            if got or remaining <= 0 or self.commands.wait_newer(count, remaining) is None:
+                break
+        if not got and not self.holding:
             self.late_commands += 1
         holding = self.last_command_time is None or now - self.last_command_time > self.stale_after
         if holding != self.holding:
@@ -236,7 +252,10 @@ class RobotNode:
                 "min_base_height": gt.min_base_height, "q": floats(self.sim.q_pinocchio())}
 
     def run(self, stop: threading.Event, duration: float | None = None) -> dict:
-        """Step in real time until ``stop`` is set (or ``duration`` wall seconds); returns the status."""
+        """Step in real time until ``stop`` is set (or ``duration`` wall seconds); returns the status.
+
+        Period ``k`` starts at ``t0 + k·dt``: take the newest command (waiting up to
+        ``command_wait`` s for the one answering frame ``k − 1``), step, publish frame ``k``, sleep."""
         dt, clock = self.dt, time.perf_counter
         t0 = clock()
         end = None if duration is None else t0 + duration
@@ -251,7 +270,9 @@ class RobotNode:
                     gc.freeze()
                     self._restart, t0, k, start = False, clock(), 0, clock()
                     self.holding = True
-            self._take_command(time.monotonic())
+            period = t0 + k * dt
+            self._take_command(time.monotonic(), start + self.command_wait)
+            t_step = clock()
             self.sim.step()
             self._publish_sensors()
             self.ticks += 1
@@ -260,14 +281,14 @@ class RobotNode:
             if self.ticks % STATUS_EVERY == 0:
                 Bus.put_json(self.pub_status, self.status())
             done = clock()
-            deadline = t0 + (k + 1) * dt
-            self.stats.add((done - start) * 1e3, (start - (t0 + k * dt)) * 1e3)
+            deadline = period + dt
+            self.stats.add((done - t_step) * 1e3, (start - period) * 1e3)
             if done > deadline:
                 self.deadline_misses += 1
             k += 1
-            if done - deadline > RESYNC_PERIODS * dt:    # far behind (machine stalled): do not catch up
-                self.resyncs += 1
-                t0, k = done, 0
+            if done - deadline > RESYNC_LAG * dt:        # behind: restart the schedule, never catch up
+                self.resyncs += 1                        # (periods stepped back to back would outrun
+                t0, k = clock(), 0                       # the control loop; the simulation pauses instead)
                 continue
             pause = t0 + k * dt - clock()
             if pause > 0:

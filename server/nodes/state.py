@@ -9,21 +9,22 @@ positions in the world frame; quaternions ``xyzw``.
 
 from __future__ import annotations
 
+import math
 from collections import deque
 
 import numpy as np
 
 from controller.geometry import matrix_to_quat_xyzw
-from server.protocol import PROTOCOL, floats
+from server.protocol import PROTOCOL
 
 STATS_WINDOW = 30000        # ticks kept for the timing statistics (60 s at 500 Hz)
 SATURATION_M = 0.01         # target–desired distance above which an effector is reported saturated
 
 
-def _cop(w: np.ndarray) -> list | None:
+def _cop(w: list) -> list | None:
     """Centre of pressure ``[−τy/fz, τx/fz]`` (m, sole frame) of a plane wrench, None when unloaded."""
-    fz = float(w[2])
-    return [float(-w[4] / fz), float(w[3] / fz)] if fz > 1.0 else None
+    fz = w[2]
+    return [-w[4] / fz, w[3] / fz] if fz > 1.0 else None
 
 
 def snapshot(pipeline, measured: np.ndarray | None, joints: np.ndarray | None, torques: np.ndarray | None,
@@ -52,34 +53,37 @@ def snapshot(pipeline, measured: np.ndarray | None, joints: np.ndarray | None, t
 
 def message(snap: dict, **extra) -> dict:
     """The JSON-ready state: the snapshot's contacts and effectors plus ``extra`` top-level keys
-    (``time``, ``robot_link``, ``solver``, ``recording``… supplied by the control node)."""
+    (``time``, ``robot_link``, ``solver``, ``recording``… supplied by the control node).
+
+    Vectors go out with ``tolist()`` (≈ 0.1 ms for the whole message, held with the GIL);
+    :func:`server.protocol.dumps` turns any non-finite number into null."""
     contacts = {}
     for name, c in snap["contacts"].items():
-        d, m = c["desired"], c["measured"]
-        entry = {"phase": c["phase"], "enabled": c["enabled"], "force_desired": floats(d[:3]),
-                 "force_measured": None if m is None else floats(m[:3])}
+        d, m = c["desired"].tolist(), c["measured"]
+        m = None if m is None else m.tolist()
+        entry = {"phase": c["phase"], "enabled": c["enabled"], "force_desired": d[:3],
+                 "force_measured": None if m is None else m[:3]}
         if c["kind"] == "plane":
-            entry.update(torque_desired=floats(d[3:6]), torque_measured=None if m is None else floats(m[3:6]),
+            entry.update(torque_desired=d[3:6], torque_measured=None if m is None else m[3:6],
                          cop_desired=_cop(d), cop_measured=None if m is None else _cop(m))
         entry.update(push_force=c["push_force"],
-                     override_force=None if c["override"] is None else floats(c["override"]),
-                     rotation=floats(c["rotation"]))
+                     override_force=None if c["override"] is None else c["override"].tolist(),
+                     rotation=c["rotation"].tolist())
         contacts[name] = entry
     effectors = {}
     for name, e in snap["effectors"].items():
-        gap = float(np.linalg.norm(e["target"] - e["desired"]))
-        effectors[name] = {"target": floats(e["target"]),
-                           "target_quaternion": floats(matrix_to_quat_xyzw(e["target_R"])),
-                           "desired": floats(e["desired"]),
-                           "desired_quaternion": floats(matrix_to_quat_xyzw(e["desired_R"])),
+        t, p = e["target"].tolist(), e["desired"].tolist()
+        gap = math.dist(t, p)
+        effectors[name] = {"target": t, "target_quaternion": matrix_to_quat_xyzw(e["target_R"]).tolist(),
+                           "desired": p, "desired_quaternion": matrix_to_quat_xyzw(e["desired_R"]).tolist(),
                            "tracking_error": gap, "saturated": gap > SATURATION_M}
     torques = snap["torques"]
     out = {"protocol": PROTOCOL, "mode": snap["mode"], **{k: v for k, v in extra.items() if k != "solver"},
-           "contacts": contacts, "effectors": effectors, "q_desired": floats(snap["q_desired"]),
-           "joint_command": floats(snap["command"]),
-           "joints_measured": None if snap["joints"] is None else floats(snap["joints"]),
-           "imu_quaternion": None if snap["imu"] is None else floats(snap["imu"]),
-           "torque_ratio": None if torques is None else floats(np.abs(torques) / snap["effort"])}
+           "contacts": contacts, "effectors": effectors, "q_desired": snap["q_desired"].tolist(),
+           "joint_command": snap["command"].tolist(),
+           "joints_measured": None if snap["joints"] is None else snap["joints"].tolist(),
+           "imu_quaternion": None if snap["imu"] is None else snap["imu"].tolist(),
+           "torque_ratio": None if torques is None else (np.abs(torques) / snap["effort"]).tolist()}
     if "solver" in extra:
         out["solver"] = extra["solver"]
     return out
@@ -104,15 +108,19 @@ class Timing:
             self.misses += 1
 
     def summary(self, last: int | None = None) -> dict:
+        """Percentiles (ms) over the last ``last`` ticks (default: the whole window, 60 s). ``tick``:
+        ``ControlPipeline.tick``; ``retargeting``: ``Retargeter.step`` inside it; ``controller``: the
+        rest of the tick (estimation and the controller QP); ``loop``: frame received → command sent."""
         m = min(self.n, STATS_WINDOW if last is None else last)
         if m == 0:
             return {"ticks": 0}
         idx = (np.arange(self.n - m, self.n) % STATS_WINDOW)
         t, lp, r = self.tick[idx], self.loop[idx], self.retargeting[idx]
         span = self.arrivals[-1] - self.arrivals[0] if len(self.arrivals) > 1 else 0.0
-        return {"ticks": self.n, "deadline_misses": self.misses, "window": m,
-                "tick_ms_p50": float(np.median(t)), "tick_ms_p99": float(np.percentile(t, 99)),
-                "tick_ms_max": float(t.max()), "loop_ms_p50": float(np.median(lp)),
-                "loop_ms_p99": float(np.percentile(lp, 99)), "retargeting_ms_p50": float(np.median(r)),
-                "retargeting_ms_p99": float(np.percentile(r, 99)),
-                "tick_hz": (len(self.arrivals) - 1) / span if span > 0 else None}
+        out = {"ticks": self.n, "deadline_misses": self.misses, "window": m,
+               "window_misses": int(np.count_nonzero(lp > self.dt_ms)),
+               "tick_hz": (len(self.arrivals) - 1) / span if span > 0 else None}
+        for name, x in (("tick", t), ("loop", lp), ("retargeting", r), ("controller", t - r)):
+            out.update({f"{name}_ms_p50": float(np.median(x)), f"{name}_ms_p99": float(np.percentile(x, 99)),
+                        f"{name}_ms_max": float(x.max())})
+        return out
