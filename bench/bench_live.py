@@ -16,7 +16,8 @@ the web UI node when the ``web`` package is importable; waits for a settled stan
 - command-to-state latency: ``--commands`` push-force changes on ``left_foot`` (430 ↔ 420 N), each
   timed from sending the query to the first ``P/control/state`` that shows the new value, plus the
   query → reply round trip;
-- CPU seconds used by each node process, and the machine's load average (the machine is shared).
+- CPU seconds used by each node process, the machine's load average (the machine is shared) and its
+  noise floor: how late a SCHED_FIFO process that does nothing but sleep to 2 ms deadlines wakes up.
 
 Prints one JSON document.
 """
@@ -63,6 +64,37 @@ class Counter:
     def close(self):
         for s in self.subs:
             s.undeclare()
+
+
+SLEEPER = """
+import os, sys, time, json
+try:
+    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
+except OSError:
+    pass
+dt, end = 0.002, time.perf_counter() + float(sys.argv[1])
+t0, k, late = time.perf_counter(), 0, []
+while time.perf_counter() < end:
+    d = t0 + (k + 1) * dt
+    p = d - time.perf_counter()
+    if p > 0:
+        time.sleep(p)
+    late.append(time.perf_counter() - d)
+    k += 1
+    if late[-1] > dt / 2:
+        t0, k = time.perf_counter(), 0
+late.sort()
+n = len(late)
+print(json.dumps({"periods": n, "late_over_2ms_percent": 100 * sum(x > dt for x in late) / n,
+                  "late_ms_p50": 1e3 * late[n // 2], "late_ms_p99": 1e3 * late[int(0.99 * n)],
+                  "late_ms_max": 1e3 * late[-1]}))
+"""
+
+
+def noise_floor(seconds: float):
+    """A process that only sleeps to 2 ms deadlines (SCHED_FIFO 10): how late this machine wakes it."""
+    import subprocess
+    return subprocess.Popen([sys.executable, "-c", SLEEPER, str(seconds)], stdout=subprocess.PIPE, text=True)
 
 
 def latency(bus, n: int) -> dict:
@@ -134,10 +166,12 @@ def main(argv=None) -> int:
             control0 = bus.request(f"{bus.keys.prefix}/control/stats")
             keys = [bus.keys.robot_sensors, bus.keys.robot_commands, bus.keys.control_state]
             counter = Counter(bus, keys)
+            floor = noise_floor(args.duration)
             t0 = time.monotonic()
             time.sleep(args.duration)
             wall = time.monotonic() - t0
             counter.close()
+            floor_result = json.loads(floor.communicate(timeout=30)[0])
             cpu1 = {n: cpu_seconds(stack.procs[n].pid) for n in nodes}
             status1 = _latest(bus, bus.keys.robot_status)
             control1 = bus.request(f"{bus.keys.prefix}/control/stats")
@@ -147,7 +181,8 @@ def main(argv=None) -> int:
     load1 = os.getloadavg()
     robot_ticks = status1["ticks"] - status0["ticks"]
     result = {
-        "machine": {"cpus": os.cpu_count(), "load_average_before": load0, "load_average_after": load1},
+        "machine": {"cpus": os.cpu_count(), "load_average_before": load0, "load_average_after": load1,
+                    "fifo_sleeper_500hz": floor_result},
         "window_s": wall, "web_ui": web, "recorder": True,
         "control": {"ticks": ticks, "rate_hz": ticks / wall,
                     "loop_over_2ms": control1["deadline_misses"] - control0["deadline_misses"],
