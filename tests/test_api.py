@@ -13,9 +13,8 @@ import json
 import subprocess
 import sys
 import time
-import urllib.error
 import urllib.parse
-import urllib.request
+from http.client import HTTPConnection, HTTPException
 
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -38,19 +37,28 @@ VALID_EFFECTORS = {"/api/targets/{effector}": HANDS, "/api/velocity/{effector}":
                    "/api/contacts/{effector}": FEET + HANDS, "/api/push/{effector}": FEET + HANDS}
 
 
+_CONNECTIONS: dict[int, HTTPConnection] = {}
+
+
 def http(port: int, method: str, path: str, body=None, raw: bytes | None = None, token: str | None = None):
-    """``(status, decoded JSON or bytes)`` of one request."""
+    """``(status, decoded JSON or bytes)`` of one request (one kept-alive connection per port)."""
     data = raw if raw is not None else (json.dumps(body).encode() if body is not None else None)
-    req = urllib.request.Request(f"http://127.0.0.1:{port}{urllib.parse.quote(path)}", data=data, method=method)
-    if data is not None:
-        req.add_header("Content-Type", "application/json")
+    headers = {"Content-Type": "application/json"} if data is not None else {}
     if token is not None:
-        req.add_header("Authorization", f"Bearer {token}")
-    try:
-        with urllib.request.urlopen(req, timeout=15) as resp:
-            status, content, ctype = resp.status, resp.read(), resp.headers.get("content-type", "")
-    except urllib.error.HTTPError as exc:
-        status, content, ctype = exc.code, exc.read(), exc.headers.get("content-type", "")
+        headers["Authorization"] = f"Bearer {token}"
+    for attempt in (0, 1):
+        conn = _CONNECTIONS.get(port) or _CONNECTIONS.setdefault(port, HTTPConnection("127.0.0.1", port,
+                                                                                                 timeout=15))
+        try:
+            conn.request(method, urllib.parse.quote(path), body=data, headers=headers)
+            resp = conn.getresponse()
+            status, content, ctype = resp.status, resp.read(), resp.getheader("content-type", "")
+            break
+        except (HTTPException, ConnectionError):
+            conn.close()
+            _CONNECTIONS.pop(port, None)
+            if attempt:
+                raise
     return status, (json.loads(content) if "json" in ctype and content else content)
 
 
@@ -153,6 +161,8 @@ def request_strategy(spec: dict):
             return "valid", url, None, None
         mutate = path == "/api/scenario" or draw(st.booleans())      # a valid reset takes seconds: never sent
         if not mutate:
+            if path == "/api/contacts/{effector}":      # no-op toggles only: feet stay on, hands stay off
+                body = {**body, "enabled": effector in FEET}
             return "valid", url, body, None
         m = draw(st.sampled_from(MUTATIONS))
         keys = [k for k, v in (body or {}).items() if isinstance(v, (int, float, list)) and not isinstance(v, bool)]
