@@ -119,6 +119,7 @@ class ControlNode:
         self.last_frame = -1e9                      # time.monotonic() of the last frame
         self.sensor_time = None
         self.ticks = 0                              # since the last (re)initialisation
+        self.t_init = 0.0                           # robot time (s) of the (re)initialisation
         self.fell = False
         self.report = None
         self.fault = False
@@ -154,10 +155,15 @@ class ControlNode:
         normals = {k: np.asarray(v, float) for k, v in init.normals.items()}
         self.pipeline.reset(q, list(init.contacts), normals)
         self.epoch, self.ticks, self.fell, self.fault = epoch, 0, False, False
+        self.t_init = self.m.time
         self._new_dispatcher()
         self._event("INFO", f"robot epoch {epoch}: control (re)initialised from the measured posture "
                             f"({self.pipeline.mode}, scenario {self.scenario.name})")
         gc.freeze()            # long-lived objects out of the collector's way (a full pass is ~150 ms)
+
+    def control_time(self) -> float:
+        """s of robot time since the pipeline's (re)initialisation: the scenario timeline's clock."""
+        return 0.0 if self.sensor_time is None else self.sensor_time - self.t_init
 
     # --- the loop -------------------------------------------------------------------------------
     def _loop(self) -> None:
@@ -195,7 +201,7 @@ class ControlNode:
         if frame.flags & FLAG_FELL and not self.fell:
             self.fell = True
             self._event("ERROR", f"the robot fell (robot time {frame.time:.3f} s)")
-        t = self.ticks * self.robot.dt
+        t = self.control_time()
         for index, event in self.dispatcher.due(t):
             self._apply_event(t, index, event)
         self.dispatcher.renew_streams(t)
@@ -262,12 +268,12 @@ class ControlNode:
             enabled = {n for n, s in self.pipeline.retargeter.contacts.items() if s.in_contact}
             check_rules(cmd, self.info, enabled)
             try:
-                self.dispatcher.apply(self.ticks * self.robot.dt, as_event(cmd))
+                self.dispatcher.apply(self.control_time(), as_event(cmd))
             except CommandError as err:
                 raise CommandRejected(err.field, err.reason, "refused") from None
             self._event("INFO", f"command: {describe(cmd)}")
         self.wake.set()
-        return {"time": self.sensor_time, "control_time": self.ticks * self.robot.dt}
+        return {"time": self.sensor_time, "control_time": self.control_time()}
 
     def _forward(self, key: str, cmd, field: str, silence: str, timeout: float = 3.0) -> dict:
         reply = self.bus.request(key, cmd.model_dump(mode="json"), timeout=timeout)
@@ -327,7 +333,7 @@ class ControlNode:
                             self.m.joint_torques if self.epoch else None, self.m.imu_quaternion if self.epoch else None)
             solver = self.solver()
             solver["controller_ms"] = max(0.0, solver["tick_ms"] - self.retargeting_ms)
-            extra = {"time": self.sensor_time, "control_time": self.ticks * self.robot.dt, "robot_link": self.link,
+            extra = {"time": self.sensor_time, "control_time": self.control_time(), "robot_link": self.link,
                      "robot_link_reason": self.link_reason, "epoch": self.epoch, "scenario": self.scenario.name,
                      "fell": self.fell}
         robot = self._json(self.robot_status, 1.0)
