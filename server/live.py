@@ -255,8 +255,7 @@ def children(args, endpoint: str) -> list[Child]:
                  + (["--record", str(args.record)] if args.record else [])
                  + (["--rerun-serve", "--rerun-web-port", str(args.rerun_web_port)] if args.rerun_serve else [])),
            Child("api", ["api", *bus, "--host", args.host, "--port", str(args.api_port),
-                         "--recordings-dir", str(args.recordings_dir)]
-                 + (["--api-token", api_token(args)] if api_token(args) else []))]
+                         "--recordings-dir", str(args.recordings_dir)])]     # the token goes by environment
     if web_available():
         out.append(Child("web", ["web", *bus, "--host", args.host, "--port", str(args.web_port)]))
     return out
@@ -269,6 +268,8 @@ def cmd_run(args) -> int:
         raise UsageError(f"--host {args.host} is not a loopback address: give --api-token TOKEN or set SEIKO_API_TOKEN")
     if args.scenario:
         _scenario(args.scenario)                    # refuse a bad scenario before starting anything
+    if api_token(args):
+        os.environ["SEIKO_API_TOKEN"] = api_token(args)   # to the api child, not on its command line
     stop = stop_on_signals()
     endpoint = f"tcp/127.0.0.1:{args.bus_port}"
     priority = realtime_process(args.realtime) if args.zenoh_config is None else None

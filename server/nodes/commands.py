@@ -21,6 +21,7 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 
+from controller.errors import CommandError
 from server.scenario import (
     Contact,
     ControllerSwitch,
@@ -216,3 +217,25 @@ def describe(cmd: BaseModel) -> str:
     """One line for the events stream."""
     fields = cmd.model_dump(exclude_none=True, exclude={"type"})
     return f"{cmd.type} " + " ".join(f"{k}={v}" for k, v in fields.items())
+
+
+class ModeSwitch:
+    """What the dispatcher calls for a ``controller`` event: the pipeline's ``set_mode``."""
+
+    def __init__(self, node):
+        self.node = node
+
+    def switch(self, mode: str) -> None:
+        if mode not in LIVE_MODES:
+            raise CommandError("controller.mode", f"{mode!r} is not a live mode ({', '.join(LIVE_MODES)})")
+        self.node.pipeline.set_mode(mode)
+
+
+class RobotPlant:
+    """What the dispatcher calls for a scenario ``disturbance``: queued for the robot node."""
+
+    def __init__(self, node):
+        self.node = node
+
+    def disturb(self, d, t: float) -> None:
+        self.node.outbox.put({"type": "disturbance", **d.model_dump(mode="json")})

@@ -37,6 +37,8 @@ from server.bus import Bus, Latest, query_json, serve_queries
 from server.nodes.commands import (
     LIVE_MODES,
     CommandRejected,
+    ModeSwitch,
+    RobotPlant,
     as_event,
     check_rules,
     describe,
@@ -59,28 +61,6 @@ from server.protocol import (
     read_frame,
 )
 from server.scenario import RobotInfo, Scenario, ScenarioError, list_scenarios, load_scenario
-
-
-class _Modes:
-    """What the dispatcher calls for a ``controller`` event: the pipeline's ``set_mode``."""
-
-    def __init__(self, node: ControlNode):
-        self.node = node
-
-    def switch(self, mode: str) -> None:
-        if mode not in LIVE_MODES:
-            raise CommandError("controller.mode", f"{mode!r} is not a live mode ({', '.join(LIVE_MODES)})")
-        self.node.pipeline.set_mode(mode)
-
-
-class _RobotPlant:
-    """What the dispatcher calls for a scenario ``disturbance``: queued for the robot node."""
-
-    def __init__(self, node: ControlNode):
-        self.node = node
-
-    def disturb(self, d, t: float) -> None:
-        self.node.outbox.put({"type": "disturbance", **d.model_dump(mode="json")})
 
 
 class ControlNode:
@@ -143,7 +123,7 @@ class ControlNode:
 
     # --- (re)initialisation ---------------------------------------------------------------------
     def _new_dispatcher(self) -> None:
-        self.dispatcher = CommandDispatcher(self.scenario, self.pipeline.retargeter, _Modes(self), _RobotPlant(self))
+        self.dispatcher = CommandDispatcher(self.scenario, self.pipeline.retargeter, ModeSwitch(self), RobotPlant(self))
         self._phases = {n: s.phase for n, s in self.pipeline.retargeter.contacts.items()}
 
     def _initialise(self, epoch: int) -> None:
