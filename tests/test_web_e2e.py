@@ -41,11 +41,12 @@ ARTIFACTS = ROOT / "test-artifacts"
 CHROMIUM = Path("/usr/bin/chromium")
 CHROME_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                "--disable-background-networking", "--disable-component-update", "--disable-sync"]
-VIEW = {"width": 1400, "height": 900}
+VIEW = {"width": 960, "height": 640}         # the interactive page (software WebGL: small is fast)
+README_VIEW = {"width": 1280, "height": 800}  # the second browser, which takes docs/ui.png
 FOV = np.deg2rad(75.0)                        # viser's default vertical field of view
 WALL_X = 0.56                                 # the wall's surface (m), in front of the left hand
 
-pytestmark = pytest.mark.timeout(420)
+pytestmark = pytest.mark.timeout(600)
 
 SCENARIO = f"""\
 name: web_e2e
@@ -84,6 +85,8 @@ def wait_for(pred, timeout: float, period: float = 0.1, what: str = ""):
         time.sleep(period)
     value = pred()
     assert value, f"timed out after {timeout:.0f} s waiting for {what}"
+    if what:
+        log(what)
     return value
 
 
@@ -111,7 +114,9 @@ class Live:
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "server.cli", "run", "--scenario", str(scenario), "--prefix", self.prefix,
              "--bus-port", str(self.bus_port), "--api-port", str(api_port), "--web-port", str(self.web_port),
-             "--recordings-dir", str(tmp / "recordings"), "--no-restart"],
+             "--recordings-dir", str(tmp / "recordings"), "--no-restart",
+             # normal priority: SCHED_FIFO robot and control nodes starve the browser on 2 cores
+             "--realtime", "off"],
             cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
             start_new_session=True)
         self.lines: list[str] = []
@@ -214,13 +219,12 @@ def label_row(page, text: str):
 def set_vector(page, text: str, values) -> None:
     inputs = label_row(page, text).locator("input")
     for i, v in enumerate(values):
-        box = inputs.nth(i)
-        box.fill(f"{v:g}")
-        box.press("Tab")
+        inputs.nth(i).fill(f"{v:g}")       # the input event commits the value (no key press needed)
 
 
-def open_page(browser, url: str, camera: tuple | None = None):
+def open_page(browser, url: str, camera: tuple | None = None, view=VIEW):
     page = browser.new_page()
+    page.set_viewport_size(view)
     if camera is not None:
         pos, look = camera
         url += ("?initialCameraPosition=" + ",".join(f"{x:.4f}" for x in pos)
@@ -261,30 +265,35 @@ def test_browser_teleoperation_end_to_end(chromium, tmp_path):
             browser = pw.chromium.launch_persistent_context(
                 tempfile.mkdtemp(prefix="chromium-"), executable_path=str(chromium), headless=True,
                 args=CHROME_ARGS, viewport=VIEW)
+            browser.set_default_timeout(120_000)     # software WebGL on a busy 2-core machine is slow
             try:
                 # 1. the page renders the robot
                 page = open_page(browser, live.url, (cam_pos, look_at))
-                page.wait_for_timeout(4000)
                 close_notifications(page)
+                page.get_by_label("Show retargeted ghost").uncheck()     # half the triangles while dragging
                 shot = ARTIFACTS / "web_e2e_loaded.png"
-                page.screenshot(path=shot)
-                std, colours = image_stats(shot)
-                assert std > 12 and colours > 500, f"blank-looking page: std {std:.1f}, {colours} colours"
+                stats = []
+
+                def rendered():        # the first frames can be washed out while the scene loads
+                    page.screenshot(path=shot, timeout=120_000)
+                    stats.append(image_stats(shot))
+                    return stats[-1][0] > 12 and stats[-1][1] > 500
+                wait_for(rendered, 120, period=2.0, what="a rendered robot")
+                log(f"screenshot std {stats[-1][0]:.1f}, {stats[-1][1]} colours ({len(stats)} tries)")
 
                 # 2. a real drag on the gizmo's world +x arrow
                 grab = screen_point(hand0 + [0.12, 0, 0], cam_pos, look_at)
                 drop = screen_point(hand0 + [0.22, 0, 0], cam_pos, look_at)
                 page.mouse.move(*grab)
                 page.mouse.down()
-                for s in np.linspace(0, 1, 12)[1:]:
+                for s in np.linspace(0, 1, 6)[1:]:
                     page.mouse.move(grab[0] + s * (drop[0] - grab[0]), grab[1] + s * (drop[1] - grab[1]))
-                    page.wait_for_timeout(60)
                 page.mouse.up()
                 wait_for(lambda: bus.effector("left_hand")["target"][0] > hand0[0] + 0.03, 20,
                          what="the dragged target on the bus")
                 wait_for(lambda: bus.effector("left_hand")["desired"][0] > desired0[0] + 0.02, 20,
                          what="the retargeted hand following the dragged target")
-                page.screenshot(path=ARTIFACTS / "web_e2e_dragged.png")
+                page.screenshot(path=ARTIFACTS / "web_e2e_dragged.png", timeout=120_000)
 
                 # 3. the number inputs bring the hand in front of the wall (contact sphere 3 cm)
                 goal = [WALL_X - 0.035, hand0[1], hand0[2]]
@@ -322,14 +331,15 @@ def test_browser_teleoperation_end_to_end(chromium, tmp_path):
                 refused.wait_for(timeout=15_000)
                 assert "right_hand" in refused.inner_text() or refused.get_attribute("data-field"), \
                     refused.inner_text()
-                page.screenshot(path=ARTIFACTS / "web_e2e_pushing.png")
+                page.screenshot(path=ARTIFACTS / "web_e2e_pushing.png", timeout=120_000)
 
                 # 6. a second browser sees the same state; it takes the README screenshot
-                other = open_page(browser, live.url)
+                page.get_by_label("Show retargeted ghost").check()
+                other = open_page(browser, live.url, view=README_VIEW)
                 other.locator('[data-effector="left_hand"][data-phase="enabled"]').wait_for(timeout=60_000)
                 other.wait_for_timeout(3000)
                 close_notifications(other)
-                other.screenshot(path=ROOT / "docs" / "ui.png")
+                other.screenshot(path=ROOT / "docs" / "ui.png", timeout=120_000)
                 shutil.copy(ROOT / "docs" / "ui.png", ARTIFACTS / "web_e2e_second_browser.png")
                 other.close()
 
@@ -340,7 +350,7 @@ def test_browser_teleoperation_end_to_end(chromium, tmp_path):
                 page.locator('[data-node="control"][data-state="down"]').wait_for(timeout=20_000)
                 colour = page.locator('[data-node="control"]').evaluate("e => getComputedStyle(e).color")
                 assert colour == "rgb(214, 40, 40)", colour
-                page.screenshot(path=ARTIFACTS / "web_e2e_control_killed.png")
+                page.screenshot(path=ARTIFACTS / "web_e2e_control_killed.png", timeout=120_000)
             finally:
                 browser.close()
     except BaseException:

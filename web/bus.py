@@ -52,7 +52,10 @@ def describe_reply(command: dict, raw: dict | None, error: str | None = None) ->
     if raw is None:
         return Reply(command, False, error or "no reply")
     if raw.get("ok"):
-        return Reply(command, True, f"{kind}: ok", result=raw.get("result") or {})
+        result = raw.get("result") or {}
+        where = result.get("path") if isinstance(result, dict) else None
+        return Reply(command, True, f"{kind}: ok" + (f" ({where})" if where else ""),
+                     result=result if isinstance(result, dict) else {})
     err = raw.get("error") or {}
     fld = err.get("field")
     msg = err.get("message") or "refused"
