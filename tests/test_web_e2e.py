@@ -74,6 +74,27 @@ def log(text: str) -> None:
     print(f"[e2e {time.monotonic() - T0:6.1f} s] {text}", flush=True)
 
 
+def poll(pred, timeout: float, period: float = 0.2) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if pred():
+            return True
+        time.sleep(period)
+    return bool(pred())
+
+
+def attempt(action, check, what: str, tries: int = 3, timeout: float = 25.0) -> None:
+    """Do a GUI action until its effect shows on the bus. On a loaded machine the control node
+    can refuse a command while the robot's sensor frames are late (``robot_link`` lost; the page
+    shows that refusal), so an action is retried up to ``tries`` times."""
+    for i in range(tries):
+        action()
+        if poll(check, timeout):
+            log(what + (f" (try {i + 1})" if i else ""))
+            return
+    raise AssertionError(f"{what}: not seen on the bus after {tries} tries")
+
+
 def wait_for(pred, timeout: float, period: float = 0.1, what: str = ""):
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -281,56 +302,67 @@ def test_browser_teleoperation_end_to_end(chromium, tmp_path):
                 wait_for(rendered, 120, period=2.0, what="a rendered robot")
                 log(f"screenshot std {stats[-1][0]:.1f}, {stats[-1][1]} colours ({len(stats)} tries)")
 
-                # 2. a real drag on the gizmo's world +x arrow
-                grab = screen_point(hand0 + [0.12, 0, 0], cam_pos, look_at)
-                drop = screen_point(hand0 + [0.22, 0, 0], cam_pos, look_at)
-                page.mouse.move(*grab)
-                page.mouse.down()
-                for s in np.linspace(0, 1, 6)[1:]:
-                    page.mouse.move(grab[0] + s * (drop[0] - grab[0]), grab[1] + s * (drop[1] - grab[1]))
-                page.mouse.up()
-                wait_for(lambda: bus.effector("left_hand")["target"][0] > hand0[0] + 0.03, 20,
-                         what="the dragged target on the bus")
-                wait_for(lambda: bus.effector("left_hand")["desired"][0] > desired0[0] + 0.02, 20,
+                # 2. a real drag on the gizmo's world +x arrow (from wherever the target is now)
+                def drag():
+                    p = np.asarray(bus.effector("left_hand")["target"])
+                    grab = screen_point(p + [0.12, 0, 0], cam_pos, look_at)
+                    drop = screen_point(p + [0.22, 0, 0], cam_pos, look_at)
+                    page.mouse.move(*grab)
+                    page.mouse.down()
+                    for s in np.linspace(0, 1, 6)[1:]:
+                        page.mouse.move(grab[0] + s * (drop[0] - grab[0]), grab[1] + s * (drop[1] - grab[1]))
+                    page.mouse.up()
+                attempt(drag, lambda: bus.effector("left_hand")["target"][0] > hand0[0] + 0.03,
+                        "the dragged target on the bus")
+                wait_for(lambda: bus.effector("left_hand")["desired"][0] > desired0[0] + 0.02, 30,
                          what="the retargeted hand following the dragged target")
                 page.screenshot(path=ARTIFACTS / "web_e2e_dragged.png", timeout=120_000)
 
                 # 3. the number inputs bring the hand in front of the wall (contact sphere 3 cm)
                 goal = [WALL_X - 0.035, hand0[1], hand0[2]]
                 set_vector(page, "Target position (m)", goal)
-                page.get_by_role("button", name="Move target").click()
-                wait_for(lambda: np.linalg.norm(np.asarray(bus.effector("left_hand")["desired"]) - goal) < 0.02, 30,
-                         what="the retargeted hand at the wall")
+                attempt(lambda: page.get_by_role("button", name="Move target").click(),
+                        lambda: np.linalg.norm(np.asarray(bus.effector("left_hand")["desired"]) - goal) < 0.02,
+                        "the retargeted hand at the wall", timeout=30)
 
                 # 4. enable the left hand's contact from the GUI
                 set_vector(page, "left hand normal", [-1, 0, 0])
-                page.get_by_role("button", name="Enable left hand contact").click()
-                wait_for(lambda: bus.contact("left_hand").get("phase") in ("enabling", "enabled"), 15,
-                         what="left_hand enabling on the bus")
+                attempt(lambda: page.get_by_role("button", name="Enable left hand contact").click(),
+                        lambda: bus.contact("left_hand").get("phase") in ("enabling", "enabled"),
+                        "left_hand enabling on the bus")
                 wait_for(lambda: bus.contact("left_hand").get("phase") == "enabled", 30,
                          what="left_hand enabled on the bus")
-                page.locator('[data-effector="left_hand"][data-phase="enabled"]').wait_for(timeout=10_000)
+                page.locator('[data-effector="left_hand"][data-phase="enabled"]').wait_for()
 
-                # 5. the push slider: click on its track at ~40 N of 0..150 N
-                track = label_row(page, "left hand push (N)").locator(".mantine-Slider-root")
-                box = track.bounding_box()
-                page.mouse.click(box["x"] + box["width"] * 40 / 150, box["y"] + box["height"] / 2)
-                value_box = label_row(page, "left hand push (N)").locator("input")
-                wait_for(lambda: float(value_box.input_value() or 0) > 5, 10, what="the slider value")
-                value = float(value_box.input_value())
-                wait_for(lambda: bus.contact("left_hand").get("push_force") == pytest.approx(value, abs=0.5), 15,
-                         what=f"push_force {value} N on the bus")
+                # 5. the push slider: a click on its track at ~40 N of 0..150 N
+                row = label_row(page, "left hand push (N)")
+                value_box = row.locator("input")
+                tries = iter(range(3))
+
+                def click_slider():
+                    box = row.locator(".mantine-Slider-root").bounding_box()
+                    frac = (40 + 5 * next(tries)) / 150     # a different value on a retry
+                    page.mouse.click(box["x"] + box["width"] * frac, box["y"] + box["height"] / 2)
+                    wait_for(lambda: float(value_box.input_value() or 0) > 5, 30, what="the slider's value")
+
+                def pushing():
+                    value = float(value_box.input_value() or 0)
+                    return value > 5 and bus.contact("left_hand").get("push_force") == pytest.approx(value, abs=0.5)
+                attempt(click_slider, pushing, "push_force on the bus = the slider's value")
+                log(f"slider {value_box.input_value()} N, bus push_force {bus.contact('left_hand')['push_force']} N")
                 wait_for(lambda: (bus.contact("left_hand").get("force_desired") or [0, 0, 0])[2] > 15.0, 30,
                          what="the desired normal force rising above 15 N")
-                page.locator('[data-testid="last-reply"][data-ok="true"]').wait_for(timeout=10_000)
-                # a refused command is shown with its field
-                track_r = label_row(page, "right hand push (N)").locator(".mantine-Slider-root")
-                box_r = track_r.bounding_box()
-                page.mouse.click(box_r["x"] + box_r["width"] * 0.3, box_r["y"] + box_r["height"] / 2)
-                refused = page.locator('[data-testid="last-reply"][data-ok="false"]')
-                refused.wait_for(timeout=15_000)
-                assert "right_hand" in refused.inner_text() or refused.get_attribute("data-field"), \
-                    refused.inner_text()
+                page.locator('[data-testid="last-reply"][data-ok="true"]').wait_for()
+                # a refused command is shown with the field it names: a push on the free right hand
+                row_r = label_row(page, "right hand push (N)")
+                refused = page.locator('[data-testid="last-reply"][data-ok="false"][data-field^="push"]')
+                fracs = iter((0.3, 0.4, 0.5))
+
+                def click_right():
+                    box = row_r.locator(".mantine-Slider-root").bounding_box()
+                    page.mouse.click(box["x"] + box["width"] * next(fracs), box["y"] + box["height"] / 2)
+                attempt(click_right, lambda: refused.count() > 0, "the refusal shown on the page")
+                log(f"shown: {refused.inner_text()!r} (data-field {refused.get_attribute('data-field')!r})")
                 page.screenshot(path=ARTIFACTS / "web_e2e_pushing.png", timeout=120_000)
 
                 # 6. a second browser sees the same state; it takes the README screenshot

@@ -65,6 +65,7 @@ class ContactPanel:
         self.normal: dict[str, viser.GuiVector3Handle] = {}
         self.push: dict[str, viser.GuiSliderHandle] = {}
         self.stop_push: dict[str, viser.GuiButtonHandle] = {}
+        self._push_user_time: dict[str, float] = {}
         gui = server.gui
         with gui.add_folder("Contacts", expand_by_default=True):
             for name, eff in robot.effectors.items():
@@ -103,6 +104,7 @@ class ContactPanel:
         @self.push[name].on_update
         def _(event) -> None:
             if _user(event):
+                self._push_user_time[name] = time.monotonic()
                 self.send({"type": "push", "effector": name, "normal_force": float(event.target.value)},
                           coalesce=f"push/{name}")
 
@@ -117,6 +119,10 @@ class ContactPanel:
             text = phase_html(name, c)
             if md.content != text:
                 md.content = text
+            push = (c or {}).get("push_force")
+            recent = time.monotonic() - self._push_user_time.get(name, -1e9) < MIRROR_GRACE
+            if isinstance(push, int | float) and not recent and abs(self.push[name].value - push) > 0.5:
+                self.push[name].value = float(push)      # another browser or the HTTP API set it
             phase = (c or {}).get("phase", "disabled")
             self.enable[name].disabled = phase in ("enabling", "enabled")
             self.disable[name].disabled = phase in ("disabled", "removed", "disabling")
