@@ -343,9 +343,9 @@ class ControlNode:
         return self.stats(last)
 
     def _publisher(self, stop: threading.Event) -> None:
-        period, next_state = 1.0 / STATE_RATE_HZ, 0.0
+        period, next_state = 1.0 / STATE_RATE_HZ, time.monotonic()
         while not stop.is_set():
-            woke = self.wake.wait(0.01)
+            woke = self.wake.wait(max(0.0, min(0.01, next_state - time.monotonic())))
             self.wake.clear()
             now = time.monotonic()
             if self.link == "ok" and now - self.last_frame > self.link_timeout:
@@ -359,7 +359,8 @@ class ControlNode:
                 while self.events:
                     Bus.put_json(self.pub_events, self.events.popleft())
                 if woke or now >= next_state:
-                    next_state = now + period
+                    if now >= next_state:                # a fixed 50 Hz grid, extra messages on wake-ups
+                        next_state = max(next_state + period, now - period)
                     Bus.put_json(self.pub_state, self.state())
             except zenoh.ZError:
                 return
