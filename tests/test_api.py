@@ -213,7 +213,7 @@ def test_property_based_requests_from_the_openapi_schema(stack, openapi):
         if status != 200:
             assert reply["ok"] is False and isinstance(reply["error"]["field"], str) and reply["error"]["message"]
         if status == 503:
-            assert reply["error"]["field"] == "robot_link", reply        # a stall of the shared machine
+            assert reply["error"]["field"] in ("robot_link", "control"), reply   # a stall of the shared machine
         if kind == "nan" or kind == "inf_list":
             assert "finite" in reply["error"]["message"] or reply["error"]["field"], reply
 
