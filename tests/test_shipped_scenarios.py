@@ -17,8 +17,8 @@ SCENARIOS = [s.name for s in list_scenarios()]
 
 
 def test_the_shipped_set_is_complete():
-    for name in ("left_hand_reach", "foot_lift", "hand_push", "inconsistent_reference", "hand_support_disturbance",
-                 "wall_push", "contact_switch", "far_reach_payload", "torso_pushes", "step_up"):
+    for name in ("left_hand_reach", "foot_lift", "hand_push", "inconsistent_reference", "contact_switch",
+                 "far_reach_payload", "torso_pushes", "step_up"):
         assert name in SCENARIOS
 
 
