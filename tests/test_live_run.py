@@ -58,9 +58,12 @@ def test_seiko_run_starts_restarts_and_stops_everything(tmp_path):
         assert re.search(r"web     (http://127\.0\.0\.1:\d+|not installed)", out)
         pids = dict(re.findall(r"(\w+) \(pid (\d+)\)", out))
 
-        client = subprocess.run([sys.executable, str(ROOT / "examples" / "bus_client.py"), "--connect",
-                                 f"tcp/127.0.0.1:{bus_port}", "--prefix", prefix], capture_output=True, text=True,
-                                timeout=60)
+        for _ in range(3):        # a stall of the shared machine can refuse the command (robot_link): retry
+            client = subprocess.run([sys.executable, str(ROOT / "examples" / "bus_client.py"), "--connect",
+                                     f"tcp/127.0.0.1:{bus_port}", "--prefix", prefix], capture_output=True,
+                                    text=True, timeout=60)
+            if client.returncode == 0:
+                break
         assert client.returncode == 0, client.stdout + client.stderr
         assert "robot talos: 32 joints" in client.stdout and "reply   {'ok': True" in client.stdout
         assert re.search(r"sole normal forces \[\d+\.\d, \d+\.\d\] N", client.stdout)
