@@ -20,56 +20,15 @@ import pytest
 
 import controller
 from controller import Phase
-from controller.contacts import center_of_pressure, plane_polytope_matrix, point_polytope_matrix, polytope_offset
+from controller.contacts import center_of_pressure
 from controller.equilibrium import static_residual
 from controller.errors import CommandError
 
 G = 9.81   # m/s²
 
 
-def start(robot):
-    """A Retargeter after its 2 s startup ramp (rates fade in over robot.startup_ramp after reset)."""
-    rt = controller.Retargeter(robot)
-    for _ in range(round(robot.startup_ramp / robot.dt)):
-        assert rt.step().ok
-    assert rt.ramp == 1.0
-    return rt
-
-
-def polytope_rows(robot, rt, name):
-    e, s = robot.effectors[name], rt.contacts[name]
-    C = plane_polytope_matrix(e.friction, *e.cop_half_size) if e.kind == "plane" else point_polytope_matrix(e.friction)
-    return C @ rt.wrench(name) + polytope_offset(C.shape[0], s.f_min, s.f_max)
-
-
-def check_tick(robot, rt, report, prev_wrenches):
-    """Per-tick invariants; every value is a violation (≤ 0 is fine) or an error magnitude."""
-    st = rt.state
-    rotations = {n: s.rotation for n, s in rt.contacts.items()}
-    res = static_residual(robot, st.q, st.wrenches, rotations, rt.switcher.active_mask())
-    qj = st.q[7:]
-    out = {
-        "ok": report.ok,
-        "base": float(np.abs(res[:6]).max()),
-        "joint_rows": float(np.abs(res[6:] - st.torques).max()),
-        "position": float(max((robot.position_lower - qj).max(), (qj - robot.position_upper).max())),
-        "velocity": float((np.abs(st.velocity[6:]) - robot.velocity_limit).max()),
-        "torque": float((np.abs(st.torques) - robot.torque_limit).max()),
-        "torque_rnea": float((np.abs(res[6:]) - robot.torque_limit).max()),
-        "polytope": 0.0, "rate": 0.0, "contact_drift": 0.0,
-    }
-    for name, s in rt.contacts.items():
-        e, sl = robot.effectors[name], rt.slices[name]
-        if not s.in_contact:
-            continue
-        out["polytope"] = max(out["polytope"], float(-polytope_rows(robot, rt, name).min()))
-        fd_rate = (st.wrenches[sl] - prev_wrenches[sl]) / robot.dt
-        out["rate"] = max(out["rate"], float((np.abs(fd_rate) - e.rate_limits).max()),
-                          float((np.abs(st.wrench_rates[sl]) - e.rate_limits).max()))
-        frozen, pose = rt.frozen[name], rt.effector_pose(name)
-        out["contact_drift"] = max(out["contact_drift"], float(np.linalg.norm(pose.translation - frozen.translation)))
-    return out
-
+# the per-tick invariants and the startup helper are the retargeting tests' own
+from tests.test_retargeting import check_tick, start  # noqa: E402
 
 TOLERANCES = {"base": 1e-3, "joint_rows": 1e-3, "position": 1e-9, "velocity": 1e-6, "torque": 1e-6,
               "torque_rnea": 1e-3, "polytope": 1e-6, "rate": 1e-6, "contact_drift": 1e-5}
