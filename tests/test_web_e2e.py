@@ -291,7 +291,6 @@ def test_browser_teleoperation_end_to_end(chromium, tmp_path):
                 # 1. the page renders the robot
                 page = open_page(browser, live.url, (cam_pos, look_at))
                 close_notifications(page)
-                page.get_by_label("Show retargeted ghost").uncheck()     # half the triangles while dragging
                 shot = ARTIFACTS / "web_e2e_loaded.png"
                 stats = []
 
@@ -366,7 +365,6 @@ def test_browser_teleoperation_end_to_end(chromium, tmp_path):
                 page.screenshot(path=ARTIFACTS / "web_e2e_pushing.png", timeout=120_000)
 
                 # 6. a second browser sees the same state; it takes the README screenshot
-                page.get_by_label("Show retargeted ghost").check()
                 other = open_page(browser, live.url, view=README_VIEW)
                 other.locator('[data-effector="left_hand"][data-phase="enabled"]').wait_for(timeout=60_000)
                 other.wait_for_timeout(3000)

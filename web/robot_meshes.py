@@ -17,6 +17,8 @@ translucent ghost uses 2 cm (28 k).
 
 from __future__ import annotations
 
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -24,10 +26,75 @@ import pinocchio as pin
 import trimesh
 import viser
 
+from sim.urdf import resolve_uri
 from web.frames import mat_to_wxyz
 
 TOLERANCE = 1e-3          # rad or m: smaller posture changes are not sent to the browsers
-_CACHE: dict[tuple[str, str, float], list] = {}
+DEFAULT_RGBA = (0.9, 0.9, 0.9, 1.0)     # pinocchio's default visual colour
+_VISUALS: dict[str, list] = {}
+_MESHES: dict[tuple[str, float], tuple[np.ndarray, np.ndarray] | None] = {}
+
+
+@dataclass(frozen=True)
+class Visual:
+    """One ``<visual>`` of the URDF: its link, origin in the link frame, shape and colour."""
+
+    name: str
+    link: str
+    origin: pin.SE3
+    shape: str                      # "mesh" | "box" | "cylinder" | "sphere"
+    file: Path | None
+    scale: tuple[float, float, float]
+    size: tuple[float, ...]         # box: full lengths; cylinder: (radius, length); sphere: (radius,)
+    rgba: tuple[float, float, float, float]
+
+
+def _floats(text: str | None, default: tuple[float, ...]) -> tuple[float, ...]:
+    return tuple(float(x) for x in text.split()) if text else default
+
+
+def urdf_visuals(urdf_path: Path, package_dir: Path) -> list[Visual]:
+    """Every ``<visual>`` element with its material colour (inline or a named top-level material).
+
+    Parsed from the XML rather than with ``pinocchio.buildGeomFromUrdf``, which also builds a
+    collision BVH per mesh (seconds on Talos) that a display does not need.
+    """
+    key = f"{urdf_path}|{package_dir}"
+    if key in _VISUALS:
+        return _VISUALS[key]
+    root = ET.parse(urdf_path).getroot()
+
+    def colour(material) -> tuple | None:
+        c = material.find("color") if material is not None else None
+        return _floats(c.get("rgba"), DEFAULT_RGBA) if c is not None else None
+    named = {m.get("name"): colour(m) for m in root.findall("material")}
+    out = []
+    for link in root.iter("link"):
+        for i, el in enumerate(link.findall("visual")):
+            geom = el.find("geometry")
+            if geom is None or len(geom) == 0:
+                continue
+            g, origin = geom[0], el.find("origin")
+            xyz = _floats(origin.get("xyz") if origin is not None else None, (0.0, 0.0, 0.0))
+            rpy = _floats(origin.get("rpy") if origin is not None else None, (0.0, 0.0, 0.0))
+            mat = el.find("material")
+            rgba = (colour(mat) or named.get(mat.get("name"))) if mat is not None else None
+            file, size = None, ()
+            if g.tag == "mesh":
+                file = resolve_uri(g.get("filename"), package_dir, urdf_path.parent)
+            elif g.tag == "box":
+                size = _floats(g.get("size"), (0.1, 0.1, 0.1))
+            elif g.tag == "cylinder":
+                size = (float(g.get("radius")), float(g.get("length")))
+            elif g.tag == "sphere":
+                size = (float(g.get("radius")),)
+            else:
+                continue
+            out.append(Visual(f"{link.get('name')}_{i}", link.get("name"),
+                              pin.SE3(pin.rpy.rpyToMatrix(np.array(rpy)), np.array(xyz)), g.tag, file,
+                              _floats(g.get("scale"), (1.0, 1.0, 1.0)), size, tuple(rgba or DEFAULT_RGBA)))
+    _VISUALS[key] = out
+    return out
 
 
 def cluster_vertices(vertices: np.ndarray, faces: np.ndarray, cell: float) -> tuple[np.ndarray, np.ndarray]:
@@ -35,39 +102,42 @@ def cluster_vertices(vertices: np.ndarray, faces: np.ndarray, cell: float) -> tu
     mean), drop the faces that collapse and the duplicates."""
     if cell <= 0 or len(faces) == 0:
         return vertices, faces
-    keys = np.floor(vertices / cell).astype(np.int64)
-    _, inverse = np.unique(keys, axis=0, return_inverse=True)
-    inverse = inverse.reshape(-1)
-    merged = np.zeros((inverse.max() + 1, 3))
+    k = np.floor(vertices / cell).astype(np.int64)
+    k -= k.min(axis=0)
+    span = k.max(axis=0) + 1
+    _, inverse = np.unique((k[:, 0] * span[1] + k[:, 1]) * span[2] + k[:, 2], return_inverse=True)
+    n = int(inverse.max()) + 1
+    merged = np.zeros((n, 3))
     np.add.at(merged, inverse, vertices)
-    merged /= np.bincount(inverse)[:, None]
+    merged /= np.bincount(inverse, minlength=n)[:, None]
     f = inverse[faces]
     f = f[(f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])]
-    _, first = np.unique(np.sort(f, axis=1), axis=0, return_index=True)
+    s = np.sort(f, axis=1).astype(np.int64)
+    _, first = np.unique((s[:, 0] * n + s[:, 1]) * n + s[:, 2], return_index=True)
     return merged, f[np.sort(first)]
 
 
-def _visual_meshes(model: pin.Model, urdf_path: Path, package_dir: Path, cell: float) -> list:
-    """``(name, parent joint, placement, (vertices, faces) or None, primitive, rgba)`` per visual geometry."""
-    key = (str(urdf_path), str(package_dir), float(cell))
-    if key in _CACHE:
-        return _CACHE[key]
-    visual = pin.buildGeomFromUrdf(model, str(urdf_path), pin.GeometryType.VISUAL,
-                                   package_dirs=[str(package_dir)])
-    out = []
-    for g in visual.geometryObjects:
-        rgba = np.clip(np.asarray(g.meshColor, float), 0, 1)
-        mesh, prim = None, None
-        path = Path(g.meshPath)
-        if path.suffix and path.exists():
-            loaded = trimesh.load(str(path), force="mesh")
-            if isinstance(loaded, trimesh.Trimesh) and len(loaded.faces):
-                vertices = np.asarray(loaded.vertices, float) * np.asarray(g.meshScale, float)
-                mesh = cluster_vertices(vertices, np.asarray(loaded.faces), cell)
+def _mesh(file: Path, scale, cell: float) -> tuple[np.ndarray, np.ndarray] | None:
+    key = (str(file), float(cell))
+    if key not in _MESHES:
+        loaded = trimesh.load(str(file), force="mesh", process=False) if file.exists() else None
+        if isinstance(loaded, trimesh.Trimesh) and len(loaded.faces):
+            vertices = np.asarray(loaded.vertices, float) * np.asarray(scale, float)
+            _MESHES[key] = cluster_vertices(vertices, np.asarray(loaded.faces, np.int64), cell)
         else:
-            prim = g.geometry
-        out.append((g.name, int(g.parentJoint), pin.SE3(g.placement), mesh, prim, rgba))
-    _CACHE[key] = out
+            _MESHES[key] = None
+    return _MESHES[key]
+
+
+def _visual_meshes(model: pin.Model, urdf_path: Path, package_dir: Path, cell: float) -> list:
+    """``(name, parent joint, placement in the joint frame, (vertices, faces) or None, visual)``."""
+    out = []
+    for v in urdf_visuals(urdf_path, package_dir):
+        if not model.existFrame(v.link):
+            continue
+        frame = model.frames[model.getFrameId(v.link)]
+        mesh = _mesh(v.file, v.scale, cell) if v.shape == "mesh" and v.file is not None else None
+        out.append((v.name, int(frame.parentJoint), frame.placement * v.origin, mesh, v))
     return out
 
 
@@ -96,8 +166,8 @@ class RobotMeshes:
             jm = model.joints[j]
             self._q_slices[j] = slice(jm.idx_q, jm.idx_q + jm.nq)
         self.triangles = 0
-        for name, joint, placement, mesh, prim, rgba in _visual_meshes(model, urdf_path, package_dir, cell):
-            rgb = tuple(int(255 * c) for c in rgba[:3]) if color is None else color
+        for name, joint, placement, mesh, visual in _visual_meshes(model, urdf_path, package_dir, cell):
+            rgb = tuple(int(255 * min(max(c, 0.0), 1.0)) for c in visual.rgba[:3]) if color is None else color
             kw = dict(wxyz=mat_to_wxyz(placement.rotation), position=placement.translation)
             node = f"{paths[joint]}/{name}"
             if mesh is not None:
@@ -105,13 +175,15 @@ class RobotMeshes:
                                              color=rgb, opacity=opacity, cast_shadow=False, receive_shadow=False,
                                              **kw)
                 self.triangles += len(mesh[1])
-            elif prim is not None and hasattr(prim, "halfSide"):
-                server.scene.add_box(node, color=rgb, dimensions=2 * np.asarray(prim.halfSide), opacity=opacity,
+            elif visual.shape == "box":
+                server.scene.add_box(node, color=rgb, dimensions=visual.size, opacity=opacity,
                                      cast_shadow=False, receive_shadow=False, **kw)
-            elif prim is not None and hasattr(prim, "halfLength"):
-                server.scene.add_cylinder(node, radius=float(prim.radius), height=2 * float(prim.halfLength),
-                                          color=rgb, opacity=opacity, cast_shadow=False, receive_shadow=False,
-                                          **kw)
+            elif visual.shape == "cylinder":
+                server.scene.add_cylinder(node, radius=visual.size[0], height=visual.size[1], color=rgb,
+                                          opacity=opacity, cast_shadow=False, receive_shadow=False, **kw)
+            elif visual.shape == "sphere":
+                server.scene.add_icosphere(node, radius=visual.size[0], color=rgb, opacity=opacity,
+                                           cast_shadow=False, receive_shadow=False, **kw)
 
     @property
     def visible(self) -> bool:
