@@ -7,10 +7,11 @@ One test, in order (each step reads the bus with its own Zenoh session to check 
 2. a real mouse drag on the left hand's gizmo (its world +x arrow, located by projecting it with the
    camera given in the URL) moves the target and the retargeted hand forward (≥ 3 cm and ≥ 2 cm);
 3. the deterministic path, the GUI's target number inputs, brings the hand in front of the wall;
-4. "Enable left hand contact" (with the normal typed in) makes the bus say enabling / enabled;
+4. "Enable left hand contact" (with the normal typed in) makes the bus say enabling;
 5. a click on the left hand's push slider sets pushing mode: ``push_force`` on the bus equals the
-   slider's value and the desired normal force rises above 15 N; a push on the free right hand is
-   refused and the page shows the refusal naming ``push.effector``;
+   slider's value, the desired normal force rises above 15 N and the contact becomes enabled (on
+   the bus and on the page); a push on the free right hand is refused and the page shows the
+   refusal with the field it names (``push.…``);
 6. a second browser sees the same state (the left hand enabled), and takes ``docs/ui.png``;
 7. killing the control node turns the page's connection indicator red.
 
@@ -329,9 +330,7 @@ def test_browser_teleoperation_end_to_end(chromium, tmp_path):
                 attempt(lambda: page.get_by_role("button", name="Enable left hand contact").click(),
                         lambda: bus.contact("left_hand").get("phase") in ("enabling", "enabled"),
                         "left_hand enabling on the bus")
-                wait_for(lambda: bus.contact("left_hand").get("phase") == "enabled", 30,
-                         what="left_hand enabled on the bus")
-                page.locator('[data-effector="left_hand"][data-phase="enabled"]').wait_for()
+                # (it stays "enabling" until the retargeting loads it with its 10 N minimum: the push does)
 
                 # 5. the push slider: a click on its track at ~40 N of 0..150 N
                 row = label_row(page, "left hand push (N)")
@@ -351,6 +350,9 @@ def test_browser_teleoperation_end_to_end(chromium, tmp_path):
                 log(f"slider {value_box.input_value()} N, bus push_force {bus.contact('left_hand')['push_force']} N")
                 wait_for(lambda: (bus.contact("left_hand").get("force_desired") or [0, 0, 0])[2] > 15.0, 30,
                          what="the desired normal force rising above 15 N")
+                wait_for(lambda: bus.contact("left_hand").get("phase") == "enabled", 30,
+                         what="left_hand enabled on the bus")
+                page.locator('[data-effector="left_hand"][data-phase="enabled"]').wait_for()
                 page.locator('[data-testid="last-reply"][data-ok="true"]').wait_for()
                 # a refused command is shown with the field it names: a push on the free right hand
                 row_r = label_row(page, "right hand push (N)")
