@@ -55,7 +55,21 @@ class SeikoController:
         self.C = np.zeros((self.n_in, self.nx))
         self.l = np.zeros(self.n_in)
         self.u = np.zeros(self.n_in)
-        self.A_full = np.zeros((nv, self.nx))
+        # step() buffers: A_j, the stacked cost rows S (n command rows + at most 6 per effector), w·S, z
+        self.A_j = np.zeros((n, self.nx))
+        self._S = np.zeros((n + 6 * len(self.effectors), self.nx))
+        self._WS = np.zeros_like(self._S)
+        self._z = np.zeros(len(self._S))
+        self.weight_command = c.weight_command_rate + c.weight_command_offset * self.dt ** 2
+        self._K_inv_col = self.K_inv[:, None]
+        self._dt_K = self.dt * self.K
+        self._neg_offset_max = -c.max_command_offset
+        self._H_diag0 = np.concatenate([np.full(6, c.weight_base), np.zeros(nv - 6), self.wrench_weight])
+        # writable views of diagonals: H, the K block of A_j (row i, column 6 + i), the same in C[n:]
+        self._H_diag = self.H.reshape(-1)[::self.nx + 1]
+        self._A_j_diag = self.A_j.reshape(-1)[6::self.nx + 1][:n]
+        self._C_diag = self.C.reshape(-1)[n * self.nx + 6::self.nx + 1][:n]
+        self._layout_key = None
         self.qp = proxsuite.proxqp.dense.QP(self.nx, self.n_eq, self.n_in, False)
         self.qp.settings.eps_abs = eps_abs
         self.qp.settings.eps_rel = 0.0
@@ -94,6 +108,7 @@ class SeikoController:
             self.init(q_desired)
 
     def _freeze_all(self) -> None:
+        self._layout_key = None          # the contact rows of step() are rewritten from the new frozen poses
         self.eq.update(self.q, self.wrenches, self.rotations, self.active, derivatives=False)
         for i, e in enumerate(self.effectors):
             if self.active[i] and e.name not in self.frozen:
@@ -104,9 +119,10 @@ class SeikoController:
 
         Returns True when the set changed (then the flexible state is re-initialised).
         """
-        active = np.array(active, bool)
-        if np.array_equal(active, self.active):
+        active = np.asarray(active, bool)
+        if active.shape == self.active.shape and active.tobytes() == self.active.tobytes():
             return False
+        active = active.copy()
         for i, e in enumerate(self.effectors):
             if not active[i]:
                 self.frozen.pop(e.name, None)
@@ -182,6 +198,48 @@ class SeikoController:
                 b[rows] = 0.0
 
     # --- one tick -------------------------------------------------------------------------------
+    def _set_layout(self, free_targets: dict[str, pin.SE3]) -> None:
+        """Write the parts of (11) that depend only on the contact set and on which free effectors
+        have a target; :meth:`step` calls it when either changed (and after ``_freeze_all``).
+
+        - (11g): the rows of a free effector say ``λ̃̇_k = 0`` (identity block, b = 0); those of an
+          enabled one are rewritten every tick (Jacobian rows, pose error).
+        - The stacked cost rows ``S`` of :meth:`step`: the n command rows, then per free effector with a
+          target its world Jacobian rows (3 for a point: position only; 6 for a plane), with weights.
+        """
+        nv, n, dt = self.nv, self.n, self.dt
+        c = self.robot.control
+        A, b = self.A[6:], self.b[6:]
+        A.fill(0.0)
+        b.fill(0.0)
+        self._contacts_on, self._free_rows = [], []
+        weights = [np.full(n, self.weight_command)]
+        row = n
+        for i, e in enumerate(self.effectors):
+            sl = self.slices[e.name]
+            plane = e.kind == "plane"
+            pose = self.eq.placements[e.name]          # a live view into the model data
+            if self.active[i]:
+                frozen = self.frozen[e.name]
+                # name, rows of (11g) in A[6:] / b[6:], is a plane, frozen pose, live views of the pose
+                self._contacts_on.append((e.name, sl, plane, frozen.translation.copy(), frozen.rotation.copy(),
+                                          pose.translation, pose.rotation))
+                continue
+            A[sl, nv + sl.start:nv + sl.stop] = np.eye(e.size)
+            if e.name in free_targets:
+                kc = c.for_kind(e.kind)
+                w = np.repeat(kc.pose_weight, 3) if plane else np.full(3, kc.pose_weight[0])
+                rows = slice(row, row + w.size)
+                # name, rows of S and z, is a plane, −w/dt per row (z = −w e/dt), live views of the pose
+                self._free_rows.append((e.name, rows, plane, -w / dt, pose.translation, pose.rotation))
+                weights.append(w)
+                row += w.size
+        self._rows = row
+        self._S[n:].fill(0.0)
+        self._row_weights = np.concatenate(weights)[:, None]
+        self._free_components = ~np.repeat(self.active, [e.size for e in self.effectors])
+        self._layout_key = (self.active.tobytes(), tuple(free_targets))
+
     def step(self, q_desired: np.ndarray, target_rates: np.ndarray, free_targets: dict[str, pin.SE3],
              torque_bound: np.ndarray, integrate: bool = True) -> np.ndarray:
         """Solve (11) and integrate; returns the joint command ``θcmd`` (n,) rad.
@@ -189,65 +247,82 @@ class SeikoController:
         ``target_rates``: the feedback-law wrench rates Δλ_effort/dt (m,). ``free_targets``: the
         retargeted poses of free effectors. ``torque_bound``: τ̃max (n,) N·m. Raises
         :class:`SolverError` (state unchanged) when the QP fails.
+
+        Cost ``½ xᵀ H x + gᵀ x`` over ``x = [ṽ, λ̃̇]`` from the stacked rows ``S = [M; J_free]`` with
+        row weights ``w`` and the weighted right-hand sides ``z``:
+
+            H = Sᵀ diag(w) S + diag(w_base I₆, 0, W),        g = Sᵀ z − [0; W Δλ_effort/dt],
+            w = [w_rate + w_offset dt²;  w_pose],           z = [w_rate r + w_offset dt (δ + dt r);  −w_pose e/dt],
+
+        which is (11e) ``w_rate ‖M x + r‖²`` plus (11d) ``w_offset ‖δ + dt (M x + r)‖²`` (the same rows
+        M), (11c) ``w_pose ‖J ṽ − e/dt‖²`` per free effector (e: position and, for planes, rotation
+        error to the retargeted pose) and (11b) ``‖λ̃̇ − Δλ_effort/dt‖²_W``; ``w_base ‖ṽ_base‖²``.
         """
         robot, dt, nv, n = self.robot, self.dt, self.nv, self.n
         c = robot.control
-        theta = q_desired[7:] + self.offset
         eq = self.eq
         eq.update(self.q, self.wrenches, self.rotations, self.active)
-        G = eq.residual.copy()
-        tau = self.K * (theta - self.q[7:])
-        G[6:] -= tau
-        A_full = self.A_full
-        A_full[:, :nv] = eq.d_residual_dq
-        A_full[6:, 6:nv] += np.diag(self.K)
-        A_full[:, nv:] = eq.d_residual_dlambda
-        A_j, G_j = A_full[6:], G[6:]
-        # δ̇ = M x + r  (eq. 7)
-        M = self.K_inv[:, None] * A_j
+        if self._layout_key != (self.active.tobytes(), tuple(free_targets)):
+            self._set_layout(free_targets)
+        theta = q_desired[7:] + self.offset                    # θ = q^d_j + δ (rad)
+        tau = self.K * (theta - self.q[7:])                    # τ = K (θ − q̃_j) (N·m)
+        G = eq.residual                                        # G = F − [0; τ]: base rows G_b = F_b
+        G_j = G[6:] - tau
+        # A_j = ∂G_j/∂[q̃, λ̃] = [∂F_j/∂q + [0 K], ∂F_j/∂λ]  (n × nx)
+        A_j = self.A_j
+        A_j[:, :nv] = eq.d_residual_dq[6:]
+        A_j[:, nv:] = eq.d_residual_dlambda[6:]
+        self._A_j_diag += self.K
+        # δ̇ = M x + r  (eq. 7), M = K⁻¹ A_j: the first n rows of S
+        S, z = self._S, self._z
+        M = np.multiply(self._K_inv_col, A_j, out=S[:n])
         r = self.K_inv * G_j / dt
+        off = self.offset + dt * r                             # δ + dt r (rad)
+        np.multiply(c.weight_command_rate, r, out=z[:n])       # (11e)
+        z[:n] += (c.weight_command_offset * dt) * off          # (11d)
+        for name, rows, plane, w_dt, p, R in self._free_rows:  # (11c) free effectors on X^d
+            target = free_targets[name]
+            S[rows, :nv] = eq.jacobians_world[name][:rows.stop - rows.start]
+            e = z[rows]
+            np.subtract(target.translation, p, out=e[:3])
+            if plane:
+                e[3:] = rotation_error(target.rotation, R)
+            e *= w_dt
+        rows = self._rows
+        WS = np.multiply(self._row_weights, S[:rows], out=self._WS[:rows])
         H, g = self.H, self.g
-        H.fill(0.0)
-        g.fill(0.0)
-        H[:6, :6] += c.weight_base * np.eye(6)
-        W = self.wrench_weight
-        H[nv:, nv:] += np.diag(W)                              # (11b)
-        g[nv:] -= W * target_rates
-        H += c.weight_command_rate * (M.T @ M)                 # (11e) ‖δ̇‖²
-        g += c.weight_command_rate * (M.T @ r)
-        off = self.offset + dt * r                             # (11d) ‖δ + dt δ̇‖²
-        H += c.weight_command_offset * dt * dt * (M.T @ M)
-        g += c.weight_command_offset * dt * (M.T @ off)
-        for i, e in enumerate(self.effectors):                 # (11c) free effectors on X^d
-            if self.active[i] or e.name not in free_targets:
-                continue
-            kc = c.for_kind(e.kind)
-            J = eq.jacobians_world[e.name]
-            pose, target = eq.placements[e.name], free_targets[e.name]
-            err = np.concatenate([target.translation - pose.translation,
-                                  rotation_error(target.rotation, pose.rotation)]) / dt
-            w = np.repeat(kc.pose_weight, 3) if e.kind == "plane" else np.array([kc.pose_weight[0]] * 3 + [0.0] * 3)
-            WJ = w[:, None] * J
-            H[:nv, :nv] += J.T @ WJ
-            g[:nv] -= WJ.T @ err
+        np.matmul(S[:rows].T, WS, out=H)
+        self._H_diag += self._H_diag0
+        np.matmul(S[:rows].T, z[:rows], out=g)
+        g[nv:] -= self.wrench_weight * target_rates
+        # (11f) base rows of the linearised equilibrium; (11g) enabled contacts stay at the frozen pose
         A, b = self.A, self.b
-        A.fill(0.0)
-        A[:6] = A_full[:6]                                     # (11f)
-        b[:6] = -G[:6] / dt
-        self._contact_rows(A[6:], b[6:], dt)                   # (11g)
+        A[:6, :nv] = eq.d_residual_dq[:6]
+        A[:6, nv:] = eq.d_residual_dlambda[:6]
+        np.negative(G[:6], out=b[:6])
+        for name, sl, plane, p_frozen, R_frozen, p, R in self._contacts_on:
+            A[6 + sl.start:6 + sl.stop, :nv] = eq.jacobians_world[name][:sl.stop - sl.start]
+            np.subtract(p_frozen, p, out=b[6 + sl.start:9 + sl.start])
+            if plane:
+                b[9 + sl.start:6 + sl.stop] = rotation_error(R_frozen, R)
+        b /= dt                                                # the free rows' zeros stay zero
         # (11h) command limits on θ + dt δ̇ and |δ + dt δ̇| ≤ δmax, both bounds on dt·M x
         C, l, u = self.C, self.l, self.u
-        C[:n] = dt * M
+        np.multiply(M, dt, out=C[:n])
         base = theta + dt * r
-        l[:n] = np.maximum(robot.position_lower - base, -c.max_command_offset - off)
-        u[:n] = np.minimum(robot.position_upper - base, c.max_command_offset - off)
-        np.minimum(l[:n], u[:n], out=l[:n])
+        l_c, u_c, l_t, u_t = l[:n], u[:n], l[n:], u[n:]
+        np.maximum(np.subtract(robot.position_lower, base, out=l_c), self._neg_offset_max - off, out=l_c)
+        np.minimum(np.subtract(robot.position_upper, base, out=u_c), c.max_command_offset - off, out=u_c)
+        np.minimum(l_c, u_c, out=l_c)
         # (11i) τ⁺ = τ + G_j + dt (A_j x − K ṽ_j) within ±τ̃max
-        C[n:] = dt * A_j
-        C[n:, 6:nv] -= dt * np.diag(self.K)
-        l[n:] = -torque_bound - tau - G_j
-        u[n:] = torque_bound - tau - G_j
-        np.minimum(l[n:], u[n:], out=l[n:])
+        np.multiply(A_j, dt, out=C[n:])
+        self._C_diag -= self._dt_K
+        np.negative(torque_bound, out=l_t)
+        l_t -= tau
+        l_t -= G_j
+        np.subtract(torque_bound, tau, out=u_t)
+        u_t -= G_j
+        np.minimum(l_t, u_t, out=l_t)
         qp = self.qp
         if not self.initialised:
             qp.init(H, g, A, b, C, l, u)
@@ -255,8 +330,9 @@ class SeikoController:
         else:
             qp.update(H=H, g=g, A=A, b=b, C=C, l=l, u=u, update_preconditioner=False)
         qp.solve()
-        status = qp.results.info.status
-        self.last_iterations = int(qp.results.info.iter)
+        info = qp.results.info
+        status = info.status
+        self.last_iterations = int(info.iter)
         if status != SOLVED:     # a warm start can misreport infeasibility: retry once cold
             qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.EQUALITY_CONSTRAINED_INITIAL_GUESS
             qp.init(H, g, A, b, C, l, u)
@@ -265,23 +341,24 @@ class SeikoController:
             status = qp.results.info.status
             self.last_iterations += int(qp.results.info.iter)
         x = qp.results.x
-        if status != SOLVED or not np.all(np.isfinite(x)):
+        if status != SOLVED or not np.isfinite(x).all():
             self.initialised = False
             self.last_status = status.name
             raise SolverError(f"controller QP: {status.name} after {self.last_iterations} iterations")
         self.last_status = "solved"
         v, lam_dot = x[:nv], x[nv:].copy()
-        delta_dot = M @ x + r
-        for i, e in enumerate(self.effectors):
-            if not self.active[i]:
-                lam_dot[self.slices[e.name]] = 0.0
+        lam_dot[self._free_components] = 0.0
         self.wrench_rates = lam_dot
         if integrate:
+            delta_dot = M @ x + r
             self.q = pin.integrate(robot.model, self.q, v * dt)
             self.wrenches = self.wrenches + dt * lam_dot
-            self.offset = np.clip(self.offset + dt * delta_dot, -c.max_command_offset, c.max_command_offset)
-            self.offset = np.clip(self.offset, robot.position_lower - q_desired[7:],
-                                  robot.position_upper - q_desired[7:])
+            # δ ← clip(δ + dt δ̇) to ±δmax, then to the position limits around q^d_j
+            offset = self.offset + dt * delta_dot
+            np.minimum(np.maximum(offset, self._neg_offset_max, out=offset), c.max_command_offset, out=offset)
+            np.maximum(offset, robot.position_lower - q_desired[7:], out=offset)
+            np.minimum(offset, robot.position_upper - q_desired[7:], out=offset)
+            self.offset = offset
         self.command = q_desired[7:] + self.offset
         self.torques = self.K * (self.command - self.q[7:])
         return self.command
