@@ -10,28 +10,45 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pinocchio as pin
 
-from controller.geometry import clamp_norm, rotate_world, rotation_error
+from controller.geometry import rotate_world, rotation_error
 from controller.robot import ContactControlConfig, Robot
+
+
+def _norm(x: np.ndarray) -> float:
+    """Euclidean norm of a small vector (``√(x·x)``, the same value as ``np.linalg.norm`` at a
+    fraction of its call cost)."""
+    return math.sqrt(float(x @ x))
 
 
 def deadband(x: np.ndarray, width: float) -> np.ndarray:
     """Continuous norm deadband ``(‖x‖ − w) x/‖x‖`` (zero inside the band)."""
-    n = float(np.linalg.norm(x))
+    n = _norm(x)
     return np.zeros_like(x) if n <= width else x * ((n - width) / n)
+
+
+def _yield(x: np.ndarray, width: float, gain: float, radius: float, out: np.ndarray) -> None:
+    """``out ← clamp_norm(gain · deadband(x, width), radius)``; ``out`` is left at zero inside the band."""
+    n = _norm(x)
+    if n <= width:
+        return
+    v = gain * (x * ((n - width) / n))
+    nv = _norm(v)
+    out[:] = v if nv <= radius or nv == 0.0 else v * (radius / nv)
 
 
 def free_effector_twist(cfg: ContactControlConfig, force_world: np.ndarray,
                         torque_world: np.ndarray | None = None) -> np.ndarray:
-    """World twist ``[v, ω]`` (m/s, rad/s) of eq. (14) for a measured external wrench on a free effector."""
+    """World twist ``[v, ω]`` (m/s, rad/s) of eq. (14) for a measured external wrench on a free effector:
+    ``v = clamp(K_f deadband(f, w_f), v_max)``, ``ω`` likewise from the torque (N, N·m in; world frame)."""
     twist = np.zeros(6)
-    twist[:3] = clamp_norm(cfg.admittance_gain[0] * deadband(force_world, cfg.admittance_deadband[0]),
-                           cfg.admittance_max[0])
+    _yield(force_world, cfg.admittance_deadband[0], cfg.admittance_gain[0], cfg.admittance_max[0], twist[:3])
     if torque_world is not None and cfg.admittance_gain[1] > 0:
-        twist[3:] = clamp_norm(cfg.admittance_gain[1] * deadband(torque_world, cfg.admittance_deadband[1]),
-                               cfg.admittance_max[1])
+        _yield(torque_world, cfg.admittance_deadband[1], cfg.admittance_gain[1], cfg.admittance_max[1], twist[3:])
     return twist
 
 

@@ -66,22 +66,31 @@ class MeasuredKinematics:
     """The robot's kinematics from measured joint positions and the IMU orientation.
 
     Used to express a hand sensor's force in the world-fixed contact frame. The base position is
-    irrelevant for orientations and is left at the origin.
+    irrelevant for orientations and is left at the origin. :meth:`update` runs the joint forward
+    kinematics; an effector frame's placement is computed the first time :meth:`rotation` asks for
+    it after an update (the same values as ``framesForwardKinematics``; the other frames of
+    ``data.oMf`` are not updated).
     """
 
     def __init__(self, robot: Robot):
         self.robot = robot
         self.data = robot.model.createData()
         self.q = robot.q_default.copy()
+        self._fresh: set[int] = set()       # frame ids placed since the last update
 
     def update(self, m: Measurements) -> None:
         self.q[3:7] = m.imu_quaternion
         self.q[7:] = m.joint_positions
-        pin.framesForwardKinematics(self.robot.model, self.data, self.q)
+        pin.forwardKinematics(self.robot.model, self.data, self.q)
+        self._fresh.clear()
 
     def rotation(self, name: str) -> np.ndarray:
         """World rotation of an effector frame (measured)."""
-        return self.data.oMf[self.robot.frame_ids[name]].rotation
+        fid = self.robot.frame_ids[name]
+        if fid not in self._fresh:
+            pin.updateFramePlacement(self.robot.model, self.data, fid)
+            self._fresh.add(fid)
+        return self.data.oMf[fid].rotation
 
 
 class WrenchEstimator:
@@ -100,6 +109,10 @@ class WrenchEstimator:
         self._rate_lp = LowPass(c.derivative_cutoff_hz, dt)
         self._previous: np.ndarray | None = None
         self._filter_ready = np.zeros(len(robot.effectors), bool)
+        self._sizes = [e.size for e in robot.effectors.values()]
+        self._masks: dict[bytes, np.ndarray] = {}
+        #: (name, slice of ``read``, is a point contact) per effector, config order
+        self._layout = [(e.name, self.slices[e.name], e.kind == "point") for e in robot.effectors.values()]
         self.kinematics = MeasuredKinematics(robot)
 
     def reset(self) -> None:
@@ -111,13 +124,13 @@ class WrenchEstimator:
     def update_read(self, m: Measurements, rotations: dict[str, np.ndarray]) -> np.ndarray:
         """Only express the measured wrenches in the contact frames (``self.read``, m,); no filtering."""
         self.kinematics.update(m)
-        for name, e in self.robot.effectors.items():
-            w = np.asarray(m.wrenches[name], float)
-            sl = self.slices[name]
-            if e.kind == "point":   # hand frame → world → contact frame
-                w = rotations[name].T @ (self.kinematics.rotation(name) @ w)
-            self.read[sl] = w
-        return self.read
+        wrenches, read = m.wrenches, self.read
+        for name, sl, point in self._layout:
+            if point:   # hand frame → world → contact frame: C_kᵀ (R_hand f)
+                read[sl] = rotations[name].T @ (self.kinematics.rotation(name) @ wrenches[name])
+            else:
+                read[sl] = wrenches[name]
+        return read
 
     def update(self, m: Measurements, rotations: dict[str, np.ndarray], predicted_change: np.ndarray,
                in_contact: np.ndarray, blend: bool) -> None:
@@ -126,19 +139,33 @@ class WrenchEstimator:
         ``rotations[name]``: world rotation of each point contact frame. ``predicted_change`` is the
         controller's ``Δλ_flex = dt·λ̇_flex`` of the previous tick (m,). ``blend=False`` (no
         integrating controller) makes the filter pass the measurement through.
+
+        Per effector, in contact with the filter running since the previous tick:
+        ``λ̃_read ← α (λ̃_read + Δλ_flex) + (1 − α) λ_read``; otherwise ``λ̃_read ← λ_read`` (and the
+        filter runs from the next tick on while the contact stays enabled).
         """
-        self.update_read(m, rotations)
+        read = self.update_read(m, rotations)
         if self._previous is None:
-            self._previous = self.read.copy()
-        self.rate[:] = self._rate_lp.update((self.read - self._previous) / self.dt)
-        self._previous[:] = self.read
-        a = self.alpha
-        for i, sl in enumerate(self.slices.values()):
-            if blend and in_contact[i] and self._filter_ready[i]:
-                self.filtered[sl] = a * (self.filtered[sl] + predicted_change[sl]) + (1.0 - a) * self.read[sl]
-            else:
-                self.filtered[sl] = self.read[sl]
-                self._filter_ready[i] = bool(in_contact[i])
+            self._previous = read.copy()
+        self.rate[:] = self._rate_lp.update((read - self._previous) / self.dt)
+        self._previous[:] = read
+        a, f = self.alpha, self.filtered
+        in_contact = np.asarray(in_contact, bool)
+        running = self._filter_ready & in_contact if blend else np.zeros_like(in_contact)
+        if running.all():
+            f += predicted_change
+            f *= a
+            f += (1.0 - a) * read
+        elif running.any():
+            key = running.tobytes()
+            mask = self._masks.get(key)
+            if mask is None:     # per-component mask of the running filters, one per contact set
+                mask = self._masks[key] = np.repeat(running, self._sizes)
+            blended = a * (f + predicted_change) + (1.0 - a) * read
+            np.copyto(f, np.where(mask, blended, read))
+        else:
+            f[:] = read
+        self._filter_ready[:] = in_contact
 
 
 class TorqueLimitAdaptation:
@@ -147,7 +174,7 @@ class TorqueLimitAdaptation:
     ``τmax`` is the absolute bound (N·m). When the measured torque exceeds it, the bound is clamped
     to the predicted flexible torque plus ``margin`` (so ``τ_flex`` cannot creep further); once the
     measurement is below ``τmax − low_margin`` the bound relaxes by ``recovery_rate·dt`` per tick,
-    never above ``τmax``.
+    never above ``τmax``. ``limit`` is changed by :meth:`update` and :meth:`reset` only.
     """
 
     def __init__(self, tau_max: np.ndarray, margin: float, low_margin: np.ndarray, recovery_rate: float,
@@ -157,16 +184,27 @@ class TorqueLimitAdaptation:
         self.low_margin = np.broadcast_to(np.asarray(low_margin, float), self.tau_max.shape).copy()
         self.step = recovery_rate * dt
         self.limit = self.tau_max.copy()
+        self._at_max = True          # every bound at τmax: only a measured excess can change ``limit``
 
     def reset(self) -> None:
         self.limit[:] = self.tau_max
+        self._at_max = True
 
     def update(self, tau_read: np.ndarray, tau_flex: np.ndarray) -> np.ndarray:
-        """Advance one tick with measured ``tau_read`` and predicted ``tau_flex`` (N·m); returns τ̃max."""
-        read, flex = np.abs(tau_read), np.abs(tau_flex)
-        over = (read > self.tau_max) & (self.limit > flex + self.margin)
+        """Advance one tick with measured ``tau_read`` and predicted ``tau_flex`` (N·m); returns τ̃max.
+
+        Per joint: if ``|τ_read| > τmax`` and ``τ̃max > |τ_flex| + ε1``: ``τ̃max ← |τ_flex| + ε1``; else if
+        ``|τ_read| < τmax − ε3`` and ``τ̃max < τmax``: ``τ̃max ← τ̃max + ε2``; then ``τ̃max ≤ τmax``.
+        """
+        read = np.abs(tau_read)
+        high = read > self.tau_max
+        if self._at_max and not high.any():
+            return self.limit        # nothing exceeds and nothing to relax: τ̃max = τmax stays
+        flex = np.abs(tau_flex)
+        over = high & (self.limit > flex + self.margin)
         relax = ~over & (read < self.tau_max - self.low_margin) & (self.limit < self.tau_max)
         self.limit = np.where(over, flex + self.margin, self.limit)
         self.limit = np.where(relax, self.limit + self.step, self.limit)
         np.minimum(self.limit, self.tau_max, out=self.limit)
+        self._at_max = bool((self.limit == self.tau_max).all())
         return self.limit

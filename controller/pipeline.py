@@ -53,6 +53,8 @@ class ControlPipeline:
         self.controller_faults = 0
         self.torque_limits_enabled = True
         self._zero_wrench = np.zeros(robot.wrench_size)
+        self._predicted = np.zeros(robot.wrench_size)      # Δλ_flex = dt·λ̇_flex handed to the estimator
+        self._no_torque_bound = np.full(robot.n, 1e6)      # N·m, torque limits disabled
         self._closed = False
         self.mode = "kinematic"
         self.set_mode(mode)
@@ -88,8 +90,17 @@ class ControlPipeline:
         return {n: s.rotation for n, s in self.retargeter.contacts.items()}
 
     def _desired_wrenches(self) -> np.ndarray:
-        rt = self.retargeter
-        return np.concatenate([rt.desired_wrench(n) for n in self.robot.effectors])
+        """λ^d (m,): :meth:`Retargeter.desired_wrench` of every effector, stacked in config order."""
+        return self._desired(self.retargeter.state.wrenches, self.retargeter.desired_wrench)
+
+    def _desired(self, stacked: np.ndarray, per_effector) -> np.ndarray:
+        """The retargeting's stacked ``stacked`` (m,) with the overridden effectors replaced by
+        ``per_effector(name)``: the same as stacking ``per_effector`` of every effector, which returns the
+        state's slice for an effector without an override."""
+        out = stacked.copy()
+        for name in self.retargeter.overrides:
+            out[self.slices[name]] = per_effector(name)
+        return out
 
     # --- one tick ---------------------------------------------------------------------------
     def tick(self, measurements: Measurements | None) -> tuple[np.ndarray, TickReport]:
@@ -105,15 +116,18 @@ class ControlPipeline:
     def estimate(self, measurements: Measurements | None) -> dict[str, np.ndarray] | None:
         """Stage 1: sensor processing; returns the free-effector admittance twists (seiko mode)."""
         robot, rt = self.robot, self.retargeter
-        self._closed = self.mode in ("seiko", "admittance") and measurements is not None
+        seiko = self.mode == "seiko"
+        self._closed = (seiko or self.mode == "admittance") and measurements is not None
         if measurements is None:
             return None
-        predicted = robot.dt * self.controller.wrench_rates if self.mode == "seiko" else self._zero_wrench
+        if seiko:
+            predicted = np.multiply(self.controller.wrench_rates, robot.dt, out=self._predicted)
+        else:
+            predicted = self._zero_wrench
         # measured wrenches are processed in every mode (they are recorded); only seiko blends them
-        self.estimator.update(measurements, self._rotations(), predicted, rt.switcher.active_mask(),
-                              blend=self.mode == "seiko")
+        self.estimator.update(measurements, self._rotations(), predicted, rt.switcher.active_mask(), blend=seiko)
         self.torque_filter.update(measurements.joint_torques)
-        return self._free_effector_admittance() if self.mode == "seiko" else None
+        return self._free_effector_admittance() if seiko else None
 
     def retarget(self, admittance: dict[str, np.ndarray] | None = None) -> StepReport:
         """Stage 2: SEIKO Retargeting (never raises; see :class:`Retargeter`)."""
@@ -141,16 +155,22 @@ class ControlPipeline:
         return self.command, TickReport(report, ok, status, error)
 
     def _seiko_step(self, q_d: np.ndarray) -> np.ndarray:
-        robot, rt, c = self.robot, self.retargeter, self.robot.control
-        ctrl = self.controller
-        ctrl.set_contacts(rt.switcher.active_mask(), self._rotations(), q_d)
+        rt, c = self.retargeter, self.robot.control
+        ctrl, est = self.controller, self.estimator
+        active = rt.switcher.active_mask()
+        if active.tobytes() != ctrl.active.tobytes():    # the retargeting's contact set changed
+            ctrl.set_contacts(active, self._rotations(), q_d)
+        # (10) Δλ_effort/dt = λ̇^d + Kp (λ^d − λ̃_read) − Kd λ̇_read
         lam_d = self._desired_wrenches()
-        rates = np.concatenate([rt.desired_wrench_rate(n) for n in robot.effectors])
-        target = rates + c.gain_p * (lam_d - self.estimator.filtered) - c.gain_d * self.estimator.rate
+        target = self._desired(rt.state.wrench_rates, rt.desired_wrench_rate)
+        lam_d -= est.filtered
+        lam_d *= c.gain_p
+        target += lam_d
+        target -= c.gain_d * est.rate
         if self.torque_limits_enabled:
             bound = self.torque_limits.update(self.torque_filter.value, ctrl.torques)
         else:
-            bound = np.full(robot.n, 1e6)
+            bound = self._no_torque_bound
         free = {n: rt.effector_pose(n) for n, s in rt.contacts.items() if not s.in_contact}
         return ctrl.step(q_d, target, free, bound)
 
@@ -158,15 +178,15 @@ class ControlPipeline:
         """Eq. (14) twists for free effectors from their measured wrenches (world frame)."""
         out = {}
         kin = self.estimator.kinematics
-        m = self.estimator
+        read = self.estimator.read
         for name, s in self.retargeter.contacts.items():
             if s.in_contact:
                 continue
             e = self.robot.effectors[name]
             kc = self.robot.control.for_kind(e.kind)
-            R = kin.rotation(name)
-            w = m.read[self.slices[name]]
+            w = read[self.slices[name]]
             if e.kind == "plane":
+                R = kin.rotation(name)
                 out[name] = free_effector_twist(kc, R @ w[:3], R @ w[3:])
             else:   # point wrenches are stored in the contact frame: back to world
                 out[name] = free_effector_twist(kc, s.rotation @ w)
