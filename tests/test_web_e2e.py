@@ -334,10 +334,11 @@ def test_browser_teleoperation_end_to_end(chromium, tmp_path):
 
                 # 5. the push slider: a click on its track at ~40 N of 0..150 N
                 row = label_row(page, "left hand push (N)")
-                value_box = row.locator("input")
+                value_box = row.locator("input[type=text]")
                 tries = iter(range(3))
 
                 def click_slider():
+                    row.scroll_into_view_if_needed()
                     box = row.locator(".mantine-Slider-root").bounding_box()
                     frac = (40 + 5 * next(tries)) / 150     # a different value on a retry
                     page.mouse.click(box["x"] + box["width"] * frac, box["y"] + box["height"] / 2)
@@ -360,6 +361,7 @@ def test_browser_teleoperation_end_to_end(chromium, tmp_path):
                 fracs = iter((0.3, 0.4, 0.5))
 
                 def click_right():
+                    row_r.scroll_into_view_if_needed()
                     box = row_r.locator(".mantine-Slider-root").bounding_box()
                     page.mouse.click(box["x"] + box["width"] * next(fracs), box["y"] + box["height"] / 2)
                 attempt(click_right, lambda: refused.count() > 0, "the refusal shown on the page")
