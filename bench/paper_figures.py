@@ -50,16 +50,8 @@ FIGURES: dict[str, tuple[tuple[str, ...], list[tuple[str, str]], str]] = {
 
 
 def run(name: str, mode: str) -> ScenarioRunner:
-    """Run ``name`` with ``mode``: a scenario that switches controller mid-run (``controller``
-    events, e.g. open loop first) keeps its start and switches to ``mode`` instead."""
-    scn = load_scenario(name)
-    switches = [e for e in scn.events if e.kind == "controller"]
-    if switches:
-        events = [e.model_copy(update={"controller": e.action.model_copy(update={"mode": mode})})
-                  if e.kind == "controller" else e for e in scn.events]
-        runner = ScenarioRunner(scn.model_copy(update={"events": events}), robot=load_robot())
-    else:
-        runner = ScenarioRunner(scn, robot=load_robot(), controller=mode)
+    """Run ``name`` with ``mode`` (see :meth:`server.scenario.Scenario.with_controller`)."""
+    runner = ScenarioRunner(load_scenario(name).with_controller(mode), robot=load_robot())
     runner.metrics_at_end = runner.run()
     return runner
 

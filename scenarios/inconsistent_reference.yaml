@@ -5,9 +5,11 @@ description: >
   measures ≈370/485 N. At 1 s the desired forces are overridden to an equal split (416/416 N, the
   model's weight above the soles) while the posture is kept; the controller starts at 6 s. SEIKO
   reaches the equal split within 5 % in a few seconds by moving the CoM; the effector-admittance
-  baseline only redistributes inside the contact null space, drives one foot toward 0 N and falls.
+  baseline only redistributes inside the contact null space: it reaches the equal normal split by
+  raising the loaded foot, so the ankles carry the CoM's moment, the roll torques leave their
+  targets, and it tips over onto one foot (≈ 11 s after it starts).
 robot: talos
-duration: 14.0
+duration: 20.0
 controller: open_loop
 initial:
   contacts: [left_foot, right_foot]

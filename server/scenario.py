@@ -195,6 +195,17 @@ class Scenario(_Model):
         """The file this scenario was loaded from, if any."""
         return self._source
 
+    def with_controller(self, mode: str) -> "Scenario":
+        """This scenario run with ``mode``: a scenario that switches controller mid-run (``controller``
+        events, e.g. open loop first as in Fig. S1) keeps its start and switches to ``mode``
+        instead; one without such events runs ``mode`` throughout."""
+        switches = [e for e in self.events if e.kind == "controller"]
+        if not switches:
+            return self.model_copy(update={"controller": mode})
+        events = [e.model_copy(update={"controller": e.action.model_copy(update={"mode": mode})})
+                  if e.kind == "controller" else e for e in self.events]
+        return self.model_copy(update={"events": events})
+
     def timeline(self) -> list[tuple[int, Event]]:
         """``(index, event)`` in application order: by ``at``, file order for equal times."""
         return sorted(enumerate(self.events), key=lambda ie: ie[1].at)

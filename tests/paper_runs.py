@@ -12,6 +12,7 @@ import numpy as np
 
 from controller import load_robot
 from server.runner import ScenarioRunner
+from server.scenario import load_scenario
 
 
 @functools.cache
@@ -21,8 +22,9 @@ def robot():
 
 @functools.lru_cache(maxsize=16)
 def run(scenario: str, mode: str, duration: float | None = None) -> ScenarioRunner:
-    """Run a shipped scenario once in ``mode`` (cached); returns the finished runner."""
-    runner = ScenarioRunner(scenario, robot=robot(), controller=mode)
+    """Run a shipped scenario once in ``mode`` (cached; a mid-run controller switch switches to
+    ``mode``, see :meth:`server.scenario.Scenario.with_controller`); returns the finished runner."""
+    runner = ScenarioRunner(load_scenario(scenario).with_controller(mode), robot=robot())
     runner.metrics_at_end = runner.run(duration=duration)
     return runner
 

@@ -13,13 +13,11 @@ from server.scenario import load_scenario
 from tests.paper_runs import robot, series, times, window
 
 START = 6.0   # s, the controller starts
+END = 20.0    # s, the scenario's duration
 
 
 def run_with(mode: str) -> ScenarioRunner:
-    scn = load_scenario("inconsistent_reference")
-    events = [e if e.kind != "controller" else e.model_copy(update={"controller": e.action.model_copy(
-        update={"mode": mode})}) for e in scn.events]
-    runner = ScenarioRunner(scn.model_copy(update={"events": events}), robot=robot())
+    runner = ScenarioRunner(load_scenario("inconsistent_reference").with_controller(mode), robot=robot())
     runner.metrics_at_end = runner.run()
     return runner
 
@@ -75,7 +73,15 @@ def test_seiko_moves_the_com_toward_the_middle(seiko):
 def test_admittance_falls_or_diverges(admittance):
     m = admittance.metrics_at_end
     s = split(admittance)
-    diverged = np.any(np.abs(s[window(admittance, START, 14.0)] - 0.5) > 0.3)
+    diverged = np.any(np.abs(s[window(admittance, START, END)] - 0.5) > 0.3)
     assert m["fell"] or diverged
     if m["fell"]:
-        assert START < m["fall_time_s"] < 14.0
+        assert START < m["fall_time_s"] < END
+
+
+def test_admittance_carries_the_com_moment_in_the_ankles(admittance):
+    # the mechanism: the normal split is met by raising the loaded foot, so the CoM's moment goes
+    # to the ankle roll torques, which drift away from their targets until the robot tips
+    roll_error = np.abs(series(admittance, "right_foot", 3) - series(admittance, "right_foot", 3, "desired"))
+    assert roll_error[window(admittance, START - 1.0, START)].mean() < 5.0          # N·m, before
+    assert roll_error[window(admittance, START + 6.0, START + 8.0)].mean() > 15.0   # N·m, after
