@@ -6,7 +6,10 @@ after each push, the successive peaks of |ω|. The decrement is the mean of log(
 the first ``--peaks`` peaks after each push (half-period peaks, so it is per half period), as the
 paper's δ = avg log(ω(t)/ω(t+T)) with T the peak spacing.
 
-    OPENBLAS_NUM_THREADS=1 .venv/bin/python bench/bench_damping.py [--kd 0 0.01 0.02 0.05]
+    OPENBLAS_NUM_THREADS=1 .venv/bin/python bench/bench_damping.py [--kd 0 0.01 0.02 0.05] [--plot PNG]
+
+``--plot docs/figures/torso_pushes.png`` also draws the sagittal angular velocity per Kd (Fig. 5's
+quantity), the figure of docs/paper_results.md.
 """
 
 from __future__ import annotations
@@ -60,18 +63,45 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--kd", type=float, nargs="+", default=[0.0, 0.01, 0.02, 0.05])
     p.add_argument("--peaks", type=int, default=3)
+    p.add_argument("--plot", help="write a PNG of the pelvis sagittal angular velocity per Kd")
     args = p.parse_args()
     robot = load_robot()
     base = load_scenario("torso_pushes")
     pushes = [e.at for e in base.events if e.kind == "disturbance"]
     out = {"machine": {"cores": os.cpu_count(), "load_average": os.getloadavg()}, "runs": {}}
+    traces: dict[float, np.ndarray] = {}
     for kd in args.kd:
         scn = base.model_copy(update={"controller_gains": base.controller_gains.model_copy(update={"gain_d": kd})})
         gyro: list[float] = []
         runner = ScenarioRunner(scn, robot=robot)
         m = runner.run(on_tick=lambda r, g=gyro: g.append(float(r.plant.measurement.imu_angular_velocity[1])))
-        out["runs"][str(kd)] = {"fell": m["fell"], **decrement(np.array(gyro), robot.dt, pushes, args.peaks)}
+        traces[kd] = np.array(gyro)
+        out["runs"][str(kd)] = {"fell": m["fell"], **decrement(traces[kd], robot.dt, pushes, args.peaks)}
     print(json.dumps(out, indent=1))
+    if args.plot:
+        plot(traces, robot.dt, pushes, out["runs"], args.plot)
+
+
+def plot(traces: dict[float, np.ndarray], dt: float, pushes: list[float], runs: dict, path: str) -> None:
+    """One panel: the IMU's sagittal angular velocity (rad/s) per Kd, pushes marked."""
+    os.environ.setdefault("MPLBACKEND", "Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(9, 3.2))
+    for kd, gyro in traces.items():
+        t = (np.arange(len(gyro)) + 1) * dt
+        ax.plot(t, gyro, lw=1.0, label=f"Kd = {kd:g}  (log decrement {runs[str(kd)]['log_decrement']})")
+    for t0 in pushes:
+        ax.axvspan(t0, t0 + 0.15, color="0.85")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("pelvis ω_y (rad/s)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    ax.set_title("torso_pushes\nFig. 5: short torso pushes; the log decrement grows with Kd "
+                 "(hardware 0.19 / 0.29 / 0.57 for Kd 0 / 0.01 / 0.05)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 if __name__ == "__main__":

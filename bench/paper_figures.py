@@ -4,7 +4,8 @@
 
 Each figure runs a shipped scenario in the modes the paper compares and plots, per effector, the
 desired (dashed) and measured (solid) force component named in FIGURES. Prints a JSON line per run
-with its tracking figures.
+with its tracking figures. ``torso_pushes`` (Fig. 5, a Kd sweep) has its own figure:
+``bench/bench_damping.py --plot docs/figures/torso_pushes.png``.
 """
 
 from __future__ import annotations
@@ -42,8 +43,6 @@ FIGURES: dict[str, tuple[tuple[str, ...], list[tuple[str, str]], str]] = {
                        "without it stays ~300 N until lift-off, then drops at once."),
     "far_reach_payload": (("seiko",), [("left_foot", "fz"), ("right_foot", "fz")],
                           "Fig. 6: reach to the limit, then an unmodelled load; no fall, CoP at the 4 cm edge."),
-    "torso_pushes": (("seiko",), [("left_foot", "fx"), ("right_foot", "fx")],
-                     "Fig. 5: short torso pushes, damping grows with Kd."),
     "step_up": (("seiko",), [("left_foot", "fz"), ("right_foot", "fz")],
                 "Stairs: a hand-supported 15 cm step-up succeeds."),
 }

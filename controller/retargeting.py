@@ -31,6 +31,7 @@ from controller.robot import Robot
 from controller.switching import ContactState
 
 SOLVED = proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
+MAX_ITER, MAX_ITER_IN = 1000, 200  # ProxSuite outer / inner iteration caps per solve
 RATE_RELAXATION = 10.0   # × wrench-rate limits in the fallback solve of an infeasible tick
 
 
@@ -122,7 +123,11 @@ class RetargetingQP:
         self.qp = proxsuite.proxqp.dense.QP(self.nx, self.n_eq, self.n_in, True)
         self.qp.settings.eps_abs = eps_abs
         self.qp.settings.eps_rel = 0.0
-        self.qp.settings.max_iter = 1000
+        # bounded work per tick: ProxSuite's semi-smooth Newton can cycle up to its default
+        # 1500 inner steps per outer step on degenerate active sets (seen at contact switches);
+        # capped, the outer augmented-Lagrangian loop takes over
+        self.qp.settings.max_iter = MAX_ITER
+        self.qp.settings.max_iter_in = MAX_ITER_IN
         self.qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
         self.initialised = False
         self.cold_restarts = 0

@@ -16,7 +16,7 @@ initial:
   joints: {arm_right_1_joint: 0.2317, arm_right_2_joint: -0.3326, arm_right_3_joint: 0.5206, arm_right_4_joint: -0.6872,
            arm_right_5_joint: -0.4971, arm_right_6_joint: -0.2941, arm_right_7_joint: 0.4029}
 events:
-  - {at: 0.5, move: {effector: right_hand, position: [0.25, -0.3844, 0.6878], speed: 0.02}}
+  - {at: 0.5, move: {effector: right_hand, position: [0.25, -0.3827, 0.6925], speed: 0.02}}
   - {at: 3.0, contact: {effector: right_hand, enabled: true, normal: [0.0, 0.34202, 0.93969]}}
   - {at: 3.5, push: {effector: right_hand, normal_force: 40.0}}
   - {at: 16.0, disturbance: {body: torso, force: [0.0, 0.0, -200.0], duration: 30.0}}
