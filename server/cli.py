@@ -141,9 +141,18 @@ def _live(name: str):
     return run
 
 
+def add_rerun_arguments(p: argparse.ArgumentParser, grpc_port: int, web_port: int) -> None:
+    p.add_argument("--rerun-serve", action="store_true",
+                   help="also stream the live state to Rerun's web viewer (bundled in rerun-sdk; on 127.0.0.1)")
+    p.add_argument("--rerun-grpc-port", type=int, default=grpc_port,
+                   help="port of the Rerun gRPC server, for `rerun rerun+http://127.0.0.1:PORT/proxy` "
+                        "(default: %(default)s)")
+    p.add_argument("--rerun-web-port", type=int, default=web_port, help="Rerun web viewer port (default: %(default)s)")
+
+
 def _add_live(sub: argparse._SubParsersAction) -> None:
     from server.bus import add_bus_arguments
-    from server.protocol import DEFAULT_PORT, DEFAULT_PREFIX
+    from server.protocol import DEFAULT_PORT, DEFAULT_PREFIX, RERUN_GRPC_PORT, RERUN_WEB_PORT
 
     rec_dir = Path("out/recordings")
     run = sub.add_parser("run", help="the live service on this machine: robot, control, recorder, API, web UI")
@@ -159,8 +168,7 @@ def _add_live(sub: argparse._SubParsersAction) -> None:
     run.add_argument("--prefix", default=DEFAULT_PREFIX, help="key prefix (default: %(default)s)")
     run.add_argument("--recordings-dir", type=Path, default=rec_dir, help="where recordings go (default: %(default)s)")
     run.add_argument("--api-token", help="token required for API writes (or env SEIKO_API_TOKEN)")
-    run.add_argument("--rerun-serve", action="store_true", help="stream the live state to Rerun's web viewer")
-    run.add_argument("--rerun-web-port", type=int, default=9090, help="Rerun web viewer port (default: %(default)s)")
+    add_rerun_arguments(run, RERUN_GRPC_PORT, RERUN_WEB_PORT)
     run.add_argument("--no-restart", action="store_true", help="do not restart a node that dies")
     run.add_argument("--realtime", choices=("fifo", "nice", "off"), default="fifo",
                      help="scheduling of the hub, robot and control (default: SCHED_FIFO 10, else nice -10)")
@@ -197,9 +205,7 @@ def _add_live(sub: argparse._SubParsersAction) -> None:
     recorder.add_argument("--recordings-dir", type=Path, default=rec_dir)
     recorder.add_argument("--record", metavar="OUT.rrd", type=Path, help="start recording to this file at once")
     recorder.add_argument("--no-meshes", action="store_true", help="leave the robot meshes out of recordings")
-    recorder.add_argument("--rerun-serve", action="store_true", help="serve Rerun's web viewer with the live state")
-    recorder.add_argument("--rerun-grpc-port", type=int, default=9876)
-    recorder.add_argument("--rerun-web-port", type=int, default=9090)
+    add_rerun_arguments(recorder, RERUN_GRPC_PORT, RERUN_WEB_PORT)
     api = node("api", "the HTTP API (FastAPI, OpenAPI at /docs)", scenario=False)
     api.add_argument("--host", default="127.0.0.1", help="bind address (non-loopback needs a token)")
     api.add_argument("--port", type=int, default=8000)

@@ -85,14 +85,20 @@ def cmd_bus(args) -> int:
     return 0
 
 
-def cmd_robot(args) -> int:
+def _loop_node(name: str, args):
+    """The start of the 500 Hz nodes (robot, control): real-time scheduling, the stop event, the
+    robot, the scenario (None without ``--scenario``) and the bus."""
     from controller import load_robot
     from server.bus import bus_from_args
-    from server.nodes.robot import RobotNode
     priority = realtime_process(args.realtime)
     stop = stop_on_signals()
     robot, scenario = load_robot(args.robot), _scenario(args.scenario)
-    bus = bus_from_args("robot", args)
+    return priority, stop, robot, scenario, bus_from_args(name, args)
+
+
+def cmd_robot(args) -> int:
+    from server.nodes.robot import RobotNode
+    priority, stop, robot, scenario, bus = _loop_node("robot", args)
     node = RobotNode(bus, robot, scenario, command_wait=args.command_wait * 1e-3)
     say("robot", f"simulating {robot.name} at {1 / robot.dt:.0f} Hz (epoch {node.epoch}, "
                  f"scenario {scenario.name if scenario else None}, {priority})")
@@ -107,13 +113,8 @@ def cmd_robot(args) -> int:
 
 
 def cmd_control(args) -> int:
-    from controller import load_robot
-    from server.bus import bus_from_args
     from server.nodes.control import ControlNode
-    priority = realtime_process(args.realtime)
-    stop = stop_on_signals()
-    robot, scenario = load_robot(args.robot), _scenario(args.scenario)
-    bus = bus_from_args("control", args)
+    priority, stop, robot, scenario, bus = _loop_node("control", args)
     node = ControlNode(bus, robot, mode=args.controller, scenario=scenario)
     say("control", f"{args.controller} controller waiting for {bus.keys.robot_sensors} ({priority})")
     try:
@@ -128,21 +129,24 @@ def cmd_control(args) -> int:
 def cmd_recorder(args) -> int:
     from controller import load_robot
     from server.bus import bus_from_args
-    from server.nodes.recorder import RecorderNode, serve_viewer, warm_up
+    from server.cli import UsageError
+    from server.nodes.recorder import RecorderNode, warm_up
+    from server.recording import Serve
     stop = stop_on_signals()
     robot = load_robot(args.robot)
     warm = warm_up(robot, not args.no_meshes)
     bus = bus_from_args("recorder", args)
-    url = None
-    if args.rerun_serve:
-        url = serve_viewer(args.rerun_grpc_port, args.rerun_web_port)
-        say("recorder", f"Rerun web viewer http://127.0.0.1:{args.rerun_web_port} (gRPC {url})")
-    node = RecorderNode(bus, robot, args.recordings_dir, meshes=not args.no_meshes, serve_url=url)
+    serve = Serve(args.rerun_grpc_port, args.rerun_web_port) if args.rerun_serve else None
+    try:
+        node = RecorderNode(bus, robot, args.recordings_dir, meshes=not args.no_meshes, serve=serve)
+    except (OSError, RuntimeError) as exc:           # a Rerun port taken
+        bus.close()
+        raise UsageError(f"--rerun-serve: {exc}") from None
+    if node.live is not None:
+        rec = node.live.recorder
+        say("recorder", f"Rerun web viewer {rec.viewer_url} (gRPC {rec.grpc_url})")
     if args.record is not None:
-        from server.nodes.recorder import LiveRecorder
-        from server.recording import Recorder
-        node.active = LiveRecorder(Recorder(args.record, robot, world=node._world(), meshes=not args.no_meshes,
-                                            recording_name=args.record.stem), args.record.stem, args.record)
+        node.active = node.open_file(args.record)
     say("recorder", f"recordings in {args.recordings_dir}/ (warm-up {warm:.1f} s)"
         + (f", recording to {args.record}" if args.record else ""))
     try:
@@ -253,7 +257,8 @@ def children(args, endpoint: str) -> list[Child]:
            Child("control", ["control", *bus, *scn, "--controller", args.controller, *rt]),
            Child("recorder", ["recorder", *bus, "--recordings-dir", str(args.recordings_dir)]
                  + (["--record", str(args.record)] if args.record else [])
-                 + (["--rerun-serve", "--rerun-web-port", str(args.rerun_web_port)] if args.rerun_serve else [])),
+                 + (["--rerun-serve", "--rerun-grpc-port", str(args.rerun_grpc_port), "--rerun-web-port",
+                     str(args.rerun_web_port)] if args.rerun_serve else [])),
            Child("api", ["api", *bus, "--host", args.host, "--port", str(args.api_port),
                          "--recordings-dir", str(args.recordings_dir)])]     # the token goes by environment
     if web_available():
@@ -294,7 +299,8 @@ def cmd_run(args) -> int:
     else:
         print(f"  web     not installed ({WEB_HOOK} not importable)", flush=True)
     if args.rerun_serve:
-        print(f"  rerun   http://127.0.0.1:{args.rerun_web_port}", flush=True)
+        from server.protocol import rerun_urls
+        print(f"  rerun   {rerun_urls(args.rerun_grpc_port, args.rerun_web_port)[1]}", flush=True)
     print(f"  nodes   {', '.join(f'{c.name} (pid {c.proc.pid})' for c in kids)}; Ctrl-C stops all", flush=True)
     try:
         while not stop.wait(0.2):

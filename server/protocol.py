@@ -32,6 +32,15 @@ STATE_RATE_HZ = 50.0
 LINK_TIMEOUT_S = 0.05               # a stream silent this long is lost / stale
 NODES = ("robot", "control", "api", "recorder", "web")
 ERROR_KINDS = ("invalid", "refused", "unavailable", "not_found")   # → HTTP 422, 409, 503, 404
+RERUN_GRPC_PORT, RERUN_WEB_PORT = 9876, 9090   # the recorder's live Rerun stream (``--rerun-serve``)
+
+
+def rerun_urls(grpc_port: int = RERUN_GRPC_PORT, web_port: int = RERUN_WEB_PORT,
+               host: str = "127.0.0.1") -> tuple[str, str]:
+    """The live Rerun stream's gRPC URL (for ``rerun URL``) and the page of the web viewer bundled
+    in the rerun-sdk wheel, connected to it (``?url=``, ``+`` escaped as Rerun prints it)."""
+    grpc = f"rerun+http://{host}:{grpc_port}/proxy"
+    return grpc, f"http://{host}:{web_port}/?url={grpc.replace('+', '%2B')}"
 
 
 class Keys:

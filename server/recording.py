@@ -21,11 +21,17 @@ this border. Entity paths (``<e>`` an effector name, ``<source>`` ``desired`` no
 Scalars are buffered in preallocated numpy arrays and written with ``send_columns`` in chunks of
 ``chunk`` samples, not logged per tick. A new series is one call:
 ``recorder.scalars(contact_force_path(name, "measured"), t, f)``.
+
+Sinks: an ``.rrd`` file (``path``) and/or, with ``serve=Serve(...)``, Rerun's gRPC server in this
+process plus the web viewer bundled in the ``rerun-sdk`` wheel (nothing is downloaded): the same
+stream, the same entity paths, for a browser at :attr:`Recorder.viewer_url`.
 """
 
 from __future__ import annotations
 
+import socket
 from collections.abc import Callable
+from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
 
@@ -36,6 +42,7 @@ import rerun.blueprint as rrb
 
 from controller.contacts import center_of_pressure
 from controller.geometry import matrix_to_quat_xyzw, rpy_to_matrix
+from server.protocol import RERUN_GRPC_PORT, RERUN_WEB_PORT, rerun_urls
 
 ARROW_SCALE = 1e-3          # m per N for the contact-force arrows in the 3D view
 APPLICATION_ID = "seiko_teleop"
@@ -63,51 +70,81 @@ _COLUMNS: dict[str, Callable[[np.ndarray], object]] = {
 }
 
 
-class _Buffer:
-    """Preallocated rows ``(chunk, width)`` and their times (s) for one entity."""
-
-    def __init__(self, kind: str, width: int, chunk: int):
-        self.kind, self.n = kind, 0
-        self.times = np.empty(chunk)
-        self.data = np.empty((chunk, width))
-
-    def full(self) -> bool:
-        return self.n == len(self.times)
-
-
 class _Table:
-    """Scalar series sampled together: one preallocated row per sample, a column slice per entity."""
+    """Series of one ``kind`` (a key of ``_COLUMNS``) sampled together: ``chunk`` preallocated rows
+    and their times (s), a column slice per entity."""
 
-    def __init__(self, layout: dict[str, int], chunk: int):
+    def __init__(self, layout: dict[str, int], chunk: int, kind: str = "scalars"):
         self.slices, width = {}, 0
         for entity, w in layout.items():
             self.slices[entity] = slice(width, width + w)
             width += w
-        self.n = 0
+        self.kind, self.n = kind, 0
         self.times = np.empty(chunk)
         self.data = np.empty((chunk, width))
 
 
+@dataclass(frozen=True)
+class Serve:
+    """Serve a recording live: Rerun's gRPC server on ``host:grpc_port`` (it buffers up to
+    ``memory_limit`` for viewers that connect late, Rerun's syntax: ``"1GiB"``, ``"25%"``) and, unless
+    ``web_port`` is None, the web viewer bundled in the wheel on ``web_port`` (HTTP).
+
+    rerun-sdk 0.41 binds the web viewer's HTTP server on every interface (it serves only the viewer's
+    static files) and keeps it up until the process exits; the data stays on ``host``."""
+
+    grpc_port: int = RERUN_GRPC_PORT
+    web_port: int | None = RERUN_WEB_PORT
+    host: str = "127.0.0.1"
+    memory_limit: str = "1GiB"
+
+
+def _check_free(host: str, port: int) -> None:
+    """Raise OSError naming the port when it is taken (Rerun's gRPC server would only log it)."""
+    with socket.socket() as s:
+        try:
+            s.bind((host, port))
+        except OSError as exc:
+            raise OSError(exc.errno, f"Rerun gRPC port {host}:{port}: {exc.strerror}") from None
+
+
 class Recorder:
-    """Writes one ``.rrd`` file through an explicit :class:`rerun.RecordingStream`.
+    """Writes one stream through an explicit :class:`rerun.RecordingStream` to an ``.rrd`` file
+    (``path``) and/or a live Rerun server (``serve``, see :class:`Serve`; ``path=None`` for no file).
 
     ``robot`` is a :class:`controller.robot.Robot`; ``world`` the scenario's ``sim.spec`` objects;
     ``scenario_yaml`` the resolved scenario text. ``frame_rate`` (Hz) is the rate of the 3D view;
-    ``meshes=False`` leaves the robot meshes out (smaller files).
+    ``meshes=False`` leaves the robot meshes out (smaller files). When serving, :attr:`grpc_url`
+    is the server's ``rerun+http://…/proxy`` URL (for ``rerun URL``) and :attr:`viewer_url` the web
+    viewer's page connected to it (None without a web port).
     """
 
-    def __init__(self, path: str | Path, robot, *, scenario_yaml: str | None = None, world=(),
+    def __init__(self, path: str | Path | None, robot, *, scenario_yaml: str | None = None, world=(),
                  frame_rate: float = 25.0, chunk: int = 2048, meshes: bool = True,
-                 recording_name: str | None = None, measured: bool = False):
-        self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
+                 recording_name: str | None = None, measured: bool = False, serve: Serve | None = None):
+        if path is None and serve is None:
+            raise ValueError("a Recorder needs a path, a serve option or both")
+        self.path = None if path is None else Path(path)
         self.robot, self.chunk = robot, chunk
         self.frame_period = 1.0 / frame_rate
         self._next_frame = 0.0
-        self._buffers: dict[str, _Buffer] = {}
+        self._buffers: dict[str, _Table] = {}
         self._tables: dict[str, _Table] = {}
         self.rec = rr.RecordingStream(APPLICATION_ID)
-        self.rec.save(str(self.path), default_blueprint=default_blueprint(list(robot.effectors)))
+        self.grpc_url = self.viewer_url = None
+        sinks = []
+        if self.path is not None:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            sinks.append(rr.FileSink(str(self.path)))
+        if serve is not None:
+            _check_free(serve.host, serve.grpc_port)
+            sinks.append(rr.GrpcServerSink(bind_ip=serve.host, port=serve.grpc_port,
+                                           server_memory_limit=serve.memory_limit))
+            self.grpc_url, viewer = rerun_urls(serve.grpc_port, serve.web_port, serve.host)
+        self.rec.set_sinks(*sinks, default_blueprint=default_blueprint(list(robot.effectors)))
+        if serve is not None and serve.web_port is not None:
+            rr.serve_web_viewer(web_port=serve.web_port, open_browser=False, connect_to=self.grpc_url)
+            self.viewer_url = viewer
         if recording_name:
             self.rec.send_recording_name(recording_name)
         self._closed = False
@@ -164,33 +201,31 @@ class Recorder:
 
     def row(self, name: str, t: float) -> np.ndarray:
         """The next row of table ``name`` at ``t`` s, to fill in place through the table's slices."""
-        table = self._tables[name]
+        return self._next_row(self._tables[name], t)
+
+    def _next_row(self, table: _Table, t: float) -> np.ndarray:
         if table.n == len(table.times):
-            self._write_table(table)
+            self._write(table)
         table.times[table.n] = t
         table.n += 1
         return table.data[table.n - 1]
 
-    def _write_table(self, table: _Table) -> None:
+    def _write(self, table: _Table) -> None:
         if table.n:
             index = [rr.TimeColumn(TIMELINE, duration=table.times[:table.n])]
             for entity, sl in table.slices.items():
-                rr.send_columns(entity, indexes=index, columns=_COLUMNS["scalars"](table.data[:table.n, sl]),
+                rr.send_columns(entity, indexes=index, columns=_COLUMNS[table.kind](table.data[:table.n, sl]),
                                 recording=self.rec)
             table.n = 0
 
     def _put(self, entity: str, kind: str, t: float, values) -> None:
         buf = self._buffers.get(entity)
         if buf is None:
-            values = np.atleast_1d(np.asarray(values, float))
-            buf = self._buffers[entity] = _Buffer(kind, values.size, self.chunk)
+            width = np.atleast_1d(np.asarray(values, float)).size
+            buf = self._buffers[entity] = _Table({entity: width}, self.chunk, kind)
             if kind == "scalars":
-                self._style(entity, values.size)
-        buf.times[buf.n] = t
-        buf.data[buf.n] = values
-        buf.n += 1
-        if buf.full():
-            self._write(entity, buf)
+                self._style(entity, width)
+        self._next_row(buf, t)[:] = values
 
     def _style(self, entity: str, width: int) -> None:
         parts = entity.split("/")
@@ -200,22 +235,14 @@ class Recorder:
         elif width == 1:
             self.rec.log(entity, rr.SeriesLines(names=[parts[-1]]), static=True)
 
-    def _write(self, entity: str, buf: _Buffer) -> None:
-        if buf.n:
-            rr.send_columns(entity, indexes=[rr.TimeColumn(TIMELINE, duration=buf.times[:buf.n])],
-                            columns=_COLUMNS[buf.kind](buf.data[:buf.n]), recording=self.rec)
-            buf.n = 0
-
     def flush(self) -> None:
-        """Write every buffered sample to the file."""
-        for entity, buf in self._buffers.items():
-            self._write(entity, buf)
-        for table in self._tables.values():
-            self._write_table(table)
+        """Write every buffered sample to the sinks."""
+        for table in (*self._buffers.values(), *self._tables.values()):
+            self._write(table)
         self.rec.flush()
 
     def close(self) -> None:
-        """Flush and finish the file (idempotent)."""
+        """Flush and finish the file; stops the gRPC server (idempotent)."""
         if not self._closed:
             self.flush()
             self.rec.disconnect()

@@ -1,10 +1,150 @@
-"""Shared fixtures: one robot model per test session (loading Talos costs ~0.1 s)."""
+"""Shared fixtures: one robot model per test session (loading Talos costs ~0.1 s) and one live stack.
+
+``shared_stack`` (module scope) is a :class:`server.nodes.harness.LocalStack` of real processes —
+hub, robot, control, recorder (``--no-meshes --rerun-serve``) and API — started once per session
+and handed to every module that only reads and commands it (``tests/test_api.py``,
+``tests/test_live.py``). Each module gets it reset: a new robot epoch at the default posture, the
+``seiko`` controller, no recording, standing and settled. A module that kills or restarts nodes
+asks for ``own_stack``: the shared processes handed over when no later test needs them (so two
+stacks never run side by side on the 2 shared cores), else a new stack; either way nobody uses it
+after that module.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
 
 import pytest
 
 from controller import load_robot
+from server.nodes.harness import LocalStack, free_port
+
+FEET = ("left_foot", "right_foot")
+WEIGHT_ABOVE_SENSORS = 854.09       # N: 9.81 × (90.272 − 2 × 1.605), the robot minus the feet (sim/README.md)
 
 
 @pytest.fixture(scope="session")
 def robot():
     return load_robot()
+
+
+def rerun_cli() -> str:
+    """The ``rerun`` binary of the rerun-sdk wheel (not its Python wrapper, which a kill would orphan it
+    from): ``rerun download -o DIR URL`` is a real gRPC client of a Rerun server."""
+    import rerun_cli as cli
+
+    return str(Path(cli.__file__).parent / "rerun")
+
+
+def feet_force(state: dict) -> float:
+    """N, sum of the measured normal forces of the soles."""
+    return sum(state["contacts"][n]["force_measured"][2] for n in FEET)
+
+
+def standing(state: dict) -> bool:
+    return (state["robot_link"] == "ok" and all(state["contacts"][n]["enabled"] for n in FEET)
+            and state["contacts"]["left_foot"]["force_measured"] is not None
+            and abs(feet_force(state) - WEIGHT_ABOVE_SENSORS) < 0.02 * WEIGHT_ABOVE_SENSORS)
+
+
+def settled(state: dict) -> bool:
+    """Standing, 1.5 s after the robot's (re)start (the first 0.1 s are the drop onto the soles)."""
+    return state["time"] is not None and state["time"] > 1.5 and standing(state)
+
+
+def start_stack(tmp_path_factory, name: str) -> LocalStack:
+    """Hub, robot, control, recorder (serving Rerun on free ports) and API, standing and all alive."""
+    st = LocalStack(tmp_path_factory.mktemp(name))
+    try:
+        st.api_port, st.rerun_grpc_port, st.rerun_web_port = free_port(), free_port(), free_port()
+        st.recordings = tmp_path_factory.mktemp(f"{name}_recordings")
+        st.start("robot")
+        st.start("control")
+        st.start("recorder", "--recordings-dir", str(st.recordings), "--no-meshes", "--rerun-serve",
+                 "--rerun-grpc-port", str(st.rerun_grpc_port), "--rerun-web-port", str(st.rerun_web_port))
+        st.start("api", "--port", str(st.api_port), "--recordings-dir", str(st.recordings))
+        LocalStack.wait_port(st.api_port, 60)
+        LocalStack.wait_port(st.rerun_web_port, 60)          # the recorder serves once its node is built
+        with st.client() as bus:
+            st.wait_state(bus, settled, timeout=60)
+            st.wait_alive(bus, "robot", "control", "recorder", "api")
+    except BaseException:
+        st.close()
+        raise
+    return st
+
+
+def refresh(st: LocalStack) -> None:
+    """Undo what earlier tests did: stop any recording, reset the robot and the control node (a new
+    epoch at the default posture), the ``seiko`` controller; returns once standing and settled."""
+    with st.client() as bus:
+        bus.request(bus.keys.recorder_request, {"action": "stop"}, timeout=10.0)
+        epoch = st.wait_state(bus)["epoch"]
+        reply = bus.request(bus.keys.control_command, {"type": "reset"}, timeout=15.0)
+        assert reply and reply["ok"], reply
+        st.wait_state(bus, lambda s: s["epoch"] != epoch and settled(s), timeout=60)
+        reply = bus.request(bus.keys.control_command, {"type": "controller", "mode": "seiko"}, timeout=5.0)
+        assert reply and reply["ok"], reply
+
+
+class StackPool:
+    """At most one shared stack, started on first use, reset for each new module that uses it."""
+
+    def __init__(self, tmp_path_factory):
+        self.factory, self.stack, self.user = tmp_path_factory, None, None
+
+    def get(self, module) -> LocalStack:
+        if self.stack is None:
+            self.stack = start_stack(self.factory, "shared")
+        elif self.user is not module:
+            refresh(self.stack)
+        self.user = module
+        return self.stack
+
+    def take(self, module) -> LocalStack | None:
+        """The running shared stack (reset unless this module used it last); the pool forgets it."""
+        st, self.stack = self.stack, None
+        if st is not None and self.user is not module:
+            refresh(st)
+        return st
+
+    def close(self) -> None:
+        if self.stack is not None:
+            self.stack.close()
+            self.stack = None
+
+
+def _needed_later(request, fixture: str, after) -> bool:
+    """Whether a test after ``after`` (an item) in this session's order uses ``fixture``."""
+    items = request.session.items
+    return any(fixture in it.fixturenames for it in items[items.index(after) + 1:])
+
+
+def _module_items(request) -> list:
+    return [it for it in request.session.items if it.getparent(pytest.Module) is request.node]
+
+
+@pytest.fixture(scope="session")
+def stack_pool(tmp_path_factory):
+    pool = StackPool(tmp_path_factory)
+    yield pool
+    pool.close()
+
+
+@pytest.fixture(scope="module")
+def shared_stack(request, stack_pool) -> LocalStack:
+    """The session's stack, reset for this module; closed after the last module that uses it."""
+    yield stack_pool.get(request.node)
+    items = _module_items(request)
+    if items and not _needed_later(request, "shared_stack", items[-1]):
+        stack_pool.close()
+
+
+@pytest.fixture(scope="module")
+def own_stack(request, stack_pool, tmp_path_factory) -> LocalStack:
+    """A stack this module may kill nodes of: the shared one if no later test needs it, else new."""
+    users = [it for it in _module_items(request) if "own_stack" in it.fixturenames]
+    st = None if _needed_later(request, "shared_stack", users[0]) else stack_pool.take(request.node)
+    st = st or start_stack(tmp_path_factory, "own")
+    yield st
+    st.close()

@@ -17,9 +17,10 @@ import urllib.parse
 from http.client import HTTPConnection, HTTPException
 
 import pytest
+from conftest import FEET, WEIGHT_ABOVE_SENSORS, feet_force
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from test_live import FEET, WEIGHT_ABOVE_SENSORS, Collector, assert_standing, feet_force, settled
+from test_live import Collector, assert_standing
 
 from server.nodes.harness import LocalStack, free_port
 
@@ -63,19 +64,25 @@ def http(port: int, method: str, path: str, body=None, raw: bytes | None = None,
 
 
 @pytest.fixture(scope="module")
-def stack(tmp_path_factory):
-    with LocalStack(tmp_path_factory.mktemp("api")) as st_:
-        st_.api_port = free_port()
-        st_.recordings = tmp_path_factory.mktemp("recordings")
-        st_.start("robot")
-        st_.start("control")
-        st_.start("recorder", "--recordings-dir", str(st_.recordings), "--no-meshes")
-        st_.start("api", "--port", str(st_.api_port), "--recordings-dir", str(st_.recordings))
-        LocalStack.wait_port(st_.api_port, 60)
-        with st_.client() as bus:
-            st_.wait_state(bus, settled, timeout=60)
-            st_.wait_alive(bus, "robot", "control", "recorder", "api")
-        yield st_
+def stack(shared_stack):
+    """The session's shared stack (tests/conftest.py): these tests command it and add API nodes of
+    their own, never kill its nodes. The extra API nodes (one on a prefix nobody serves, one with a
+    token) and the refused non-loopback start are launched at once, so that their start-up (seconds
+    of imports) overlaps the property-based test instead of adding to it."""
+    st = shared_stack
+    st.lonely_port, st.token_port = free_port(), free_port()
+    st.start("api", "--port", str(st.lonely_port), "--prefix", "nobody_here", name="lonely_api")
+    st.start("api", "--port", str(st.token_port), "--api-token", "s3cret", name="token_api")
+    st.open_api = subprocess.Popen([sys.executable, "-m", "server.cli", "api", "--host", "0.0.0.0", "--connect",
+                                    st.endpoint, "--prefix", st.prefix], stdout=subprocess.PIPE,
+                                   stderr=subprocess.PIPE, text=True, env={**st.env, "SEIKO_API_TOKEN": ""})
+    yield st
+    for name in ("lonely_api", "token_api"):
+        if name in st.procs:
+            st.stop(name)
+    if st.open_api.poll() is None:
+        st.open_api.kill()
+    st.open_api.communicate()
 
 
 @pytest.fixture(scope="module")
@@ -311,8 +318,7 @@ def test_recordings_are_listed_and_downloaded(stack):
 
 
 def test_503_when_the_control_node_is_not_reachable(stack):
-    port = free_port()
-    stack.start("api", "--port", str(port), "--prefix", "nobody_here", name="lonely_api")
+    port = stack.lonely_port
     LocalStack.wait_port(port, 60)
     s, r = http(port, "POST", "/api/push/left_foot", {"normal_force": 430.0})
     assert s == 503 and r["error"]["field"] == "control" and r["error"]["kind"] == "unavailable"
@@ -324,12 +330,9 @@ def test_503_when_the_control_node_is_not_reachable(stack):
 
 
 def test_token_rule(stack):
-    out = subprocess.run([sys.executable, "-m", "server.cli", "api", "--host", "0.0.0.0", "--connect", stack.endpoint,
-                          "--prefix", stack.prefix], capture_output=True, text=True, timeout=60,
-                         env={**stack.env, "SEIKO_API_TOKEN": ""})
-    assert out.returncode == 2 and "not a loopback address" in out.stderr and "--api-token" in out.stderr
-    port = free_port()
-    stack.start("api", "--port", str(port), "--api-token", "s3cret", name="token_api")
+    _, stderr = stack.open_api.communicate(timeout=60)
+    assert stack.open_api.returncode == 2 and "not a loopback address" in stderr and "--api-token" in stderr
+    port = stack.token_port
     LocalStack.wait_port(port, 60)
     s, r = http(port, "POST", "/api/push/left_foot", {"normal_force": 430.0})
     assert s == 401 and r["error"]["field"] == "authorization"

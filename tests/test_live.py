@@ -2,24 +2,28 @@
 
 Each test asserts numbers or named errors. The weight seen by the two ankle sensors is the robot's
 weight minus the two feet below them: 9.81 × (90.272 − 2 × 1.605) = 854.09 N (sim/README.md).
+The tests that only read and command use the session's shared stack (``tests/conftest.py``); those
+that kill or restart nodes, or reset to another scenario, come last, on ``own_stack``.
 """
 
 from __future__ import annotations
 
 import json
 import signal
+import subprocess
 import time
+import urllib.request
 
 import numpy as np
 import pytest
 import zenoh
+from conftest import FEET, WEIGHT_ABOVE_SENSORS, feet_force, rerun_cli, settled, standing
+from test_recording import column
 
-from server.nodes.harness import LocalStack, free_port
+from server.bus import Bus
+from server.protocol import rerun_urls
 
 pytestmark = pytest.mark.timeout(300)
-
-WEIGHT_ABOVE_SENSORS = 854.09       # N
-FEET = ("left_foot", "right_foot")
 
 
 class Collector:
@@ -45,15 +49,6 @@ def collect(bus, seconds: float, *keys) -> Collector:
     return c
 
 
-def feet_force(state: dict) -> float:
-    return sum(state["contacts"][n]["force_measured"][2] for n in FEET)
-
-
-def settled(state: dict) -> bool:
-    """Standing, 1.5 s after the robot's (re)start (the first 0.1 s are the drop onto the soles)."""
-    return state["time"] is not None and state["time"] > 1.5 and standing(state)
-
-
 def assert_standing(states: list[dict], truth: list[dict], seconds: float) -> None:
     """Both feet enabled and carrying the weight within 2 % in every state, the base height within
     1 cm, no fall; at least 25 Hz of states (50 Hz nominal: the shared machine stalls) and the robot
@@ -71,30 +66,27 @@ def assert_standing(states: list[dict], truth: list[dict], seconds: float) -> No
     assert ok >= 0.8, f"robot link ok in {100 * ok:.0f} % of the states"
 
 
-def standing(state: dict) -> bool:
-    return (state["robot_link"] == "ok" and all(state["contacts"][n]["enabled"] for n in FEET)
-            and state["contacts"]["left_foot"]["force_measured"] is not None
-            and abs(feet_force(state) - WEIGHT_ABOVE_SENSORS) < 0.02 * WEIGHT_ABOVE_SENSORS)
-
-
-@pytest.fixture(scope="module")
-def stack(tmp_path_factory):
-    with LocalStack(tmp_path_factory.mktemp("live")) as st:
-        st.api_port = free_port()
-        st.recordings = tmp_path_factory.mktemp("recordings")
-        st.start("robot")
-        st.start("control")
-        st.start("recorder", "--recordings-dir", str(st.recordings), "--no-meshes")
-        st.start("api", "--port", str(st.api_port), "--recordings-dir", str(st.recordings))
-        yield st
-
-
-@pytest.fixture(scope="module")
-def bus(stack):
+def client(stack):
+    """A bus client of ``stack``, once the robot stands settled and every node is alive."""
     with stack.client() as b:
         stack.wait_state(b, settled, timeout=60)
         stack.wait_alive(b, "robot", "control", "recorder", "api")
         yield b
+
+
+@pytest.fixture(scope="module")
+def stack(shared_stack):
+    return shared_stack
+
+
+@pytest.fixture(scope="module")
+def bus(stack):
+    yield from client(stack)
+
+
+@pytest.fixture(scope="module")
+def own_bus(own_stack):
+    yield from client(own_stack)
 
 
 def plain_command(endpoint: str, prefix: str, payload: bytes, timeout: float = 5.0) -> dict:
@@ -185,61 +177,132 @@ def test_recording_start_stop_writes_the_runner_entities(stack, bus):
         assert f"{entity}:Scalars:scalars" in cols, entity
 
 
-def test_killing_the_api_leaves_the_robot_standing(stack, bus):
-    assert "api" in bus.alive()
-    stack.stop("api", signal.SIGKILL)
-    c = collect(bus, 3.0, bus.keys.control_state, bus.keys.robot_truth)
-    assert_standing(c.json(bus.keys.control_state), c.json(bus.keys.robot_truth), 3.0)
-    assert "api" not in bus.alive()
+def test_rerun_serve_streams_the_live_state_to_a_grpc_client_and_serves_the_viewer(stack, bus):
+    """``seiko recorder --rerun-serve``: the bundled web viewer's page, and a real gRPC client (``rerun
+    download``) receiving the runner's entity paths with the live numbers (the feet carry the weight)."""
+    grpc, viewer = rerun_urls(stack.rerun_grpc_port, stack.rerun_web_port)
+    with urllib.request.urlopen(viewer, timeout=10) as page:
+        assert page.status == 200 and b"Rerun" in page.read()
+    out = stack.log_dir / "rerun_download"
+    client = subprocess.Popen([rerun_cli(), "download", "-o", str(out), grpc], stdout=subprocess.DEVNULL,
+                              stderr=subprocess.DEVNULL)
+    try:
+        now = stack.wait_state(bus, standing, timeout=10)["time"]
+        time.sleep(2.0)                          # 2 s more of the live state, flushed every 0.2 s
+    finally:
+        client.terminate()
+        client.wait(10)
+    from server.recording import RecordingReader
+    with RecordingReader(out / "output.rrd") as rec:
+        entities, df = rec.entities(), rec.dataframe()
+    assert {"/contacts/left_foot/force/desired", "/contacts/left_foot/force/measured", "/contacts/right_foot/enabled",
+            "/effectors/left_hand/position/target", "/robot/base/position", "/robot/base/truth",
+            "/timing/tick_ms"} <= entities
+    t, left = column(df, "/contacts/left_foot/force/measured")
+    t_right, right = column(df, "/contacts/right_foot/force/measured")
+    assert t[-1] >= now and np.sum(t > t[-1] - 1.0) >= 25      # live: up to now, ≥ 25 Hz over the last second
+    assert t_right[-1] == t[-1] and abs(left[-1, 2] + right[-1, 2] - WEIGHT_ABOVE_SENSORS) \
+        < 0.02 * WEIGHT_ABOVE_SENSORS, (left[-1], right[-1])
 
 
-def test_control_loss_makes_the_robot_hold_and_a_new_control_node_takes_over(stack, bus):
-    stack.stop("control", signal.SIGKILL)
-    c = collect(bus, 1.5, bus.keys.robot_status, bus.keys.robot_truth)
-    status = c.json(bus.keys.robot_status)
+def test_nodes_built_with_a_scenario_start_at_its_initial_posture(robot, stack):
+    """``seiko robot|control --scenario``: the simulation and the control pipeline (before the first
+    frame) start at ``server.runner.initial_posture`` (the runner's start), not the default posture."""
+    from server.nodes.control import ControlNode
+    from server.nodes.robot import make_simulation
+    from server.runner import initial_posture
+    from server.scenario import load_scenario
+
+    scn = load_scenario("hand_support_disturbance")
+    q0 = initial_posture(robot, scn)
+    arm = [robot.joint_names.index(n) for n in scn.initial.joints]
+    assert np.abs(q0[7:][arm] - robot.q_default[7:][arm]).max() > 0.4      # the scenario moves the right arm
+    assert np.allclose(make_simulation(robot, scn).q_pinocchio(), q0, atol=1e-9)
+    assert np.allclose(make_simulation(robot).q_pinocchio(), robot.q_default, atol=1e-9)
+    with Bus("control", f"{stack.prefix}_posture", connect=[stack.endpoint]) as private:   # no other node there
+        state = ControlNode(private, robot, scenario=scn).state()
+    assert np.allclose(state["q_desired"], q0, atol=1e-9) and np.allclose(state["joint_command"], q0[7:], atol=1e-9)
+    assert state["scenario"] == "hand_support_disturbance" and state["robot_link"] == "lost"
+    assert [n for n, c in state["contacts"].items() if c["enabled"]] == list(FEET)
+
+
+def test_killing_the_api_leaves_the_robot_standing(own_stack, own_bus):
+    assert "api" in own_bus.alive()
+    own_stack.stop("api", signal.SIGKILL)
+    c = collect(own_bus, 3.0, own_bus.keys.control_state, own_bus.keys.robot_truth)
+    assert_standing(c.json(own_bus.keys.control_state), c.json(own_bus.keys.robot_truth), 3.0)
+    assert "api" not in own_bus.alive()
+
+
+def test_control_loss_makes_the_robot_hold_and_a_new_control_node_takes_over(own_stack, own_bus):
+    own_stack.stop("control", signal.SIGKILL)
+    c = collect(own_bus, 1.5, own_bus.keys.robot_status, own_bus.keys.robot_truth)
+    status = c.json(own_bus.keys.robot_status)
     assert status and status[-1]["state"] == "holding" and status[-1]["command_age_s"] > 0.05
-    z = [t["base_position"][2] for t in c.json(bus.keys.robot_truth)]
-    assert max(z) - min(z) < 0.01 and not c.json(bus.keys.robot_truth)[-1]["fell"]
-    stack.start("control")
+    z = [t["base_position"][2] for t in c.json(own_bus.keys.robot_truth)]
+    assert max(z) - min(z) < 0.01 and not c.json(own_bus.keys.robot_truth)[-1]["fell"]
+    own_stack.start("control")
     t_start = time.monotonic()
-    state = stack.wait_state(bus, lambda s: standing(s) and s["robot_state"] == "running", timeout=60)
+    state = own_stack.wait_state(own_bus, lambda s: standing(s) and s["robot_state"] == "running", timeout=60)
     assert state["solver"]["controller"] == "solved" and time.monotonic() - t_start < 60
 
 
-def test_robot_loss_stops_commanding_and_a_restart_recovers(stack, bus):
-    epoch = stack.wait_state(bus, standing)["epoch"]
-    events = Collector(bus, bus.keys.control_events)
-    stack.stop("robot", signal.SIGKILL)
+def test_robot_loss_stops_commanding_and_a_restart_recovers(own_stack, own_bus):
+    epoch = own_stack.wait_state(own_bus, standing)["epoch"]
+    events = Collector(own_bus, own_bus.keys.control_events)
+    own_stack.stop("robot", signal.SIGKILL)
     t_kill = time.monotonic()
-    lost = stack.wait_state(bus, lambda s: s["robot_link"] == "lost", timeout=2.0)
+    lost = own_stack.wait_state(own_bus, lambda s: s["robot_link"] == "lost", timeout=2.0)
     assert time.monotonic() - t_kill < 0.5, "link loss reported late"
     assert "no sensor frame" in lost["robot_link_reason"]
-    quiet = collect(bus, 1.0, bus.keys.robot_commands, bus.keys.control_state)
-    assert quiet.samples[bus.keys.robot_commands] == [], "commands published with no robot"
-    assert {s["robot_link"] for s in quiet.json(bus.keys.control_state)} == {"lost"}
-    r = command(bus, {"type": "move", "effector": "left_hand", "delta": [0, 0, 0.01]})
+    quiet = collect(own_bus, 1.0, own_bus.keys.robot_commands, own_bus.keys.control_state)
+    assert quiet.samples[own_bus.keys.robot_commands] == [], "commands published with no robot"
+    assert {s["robot_link"] for s in quiet.json(own_bus.keys.control_state)} == {"lost"}
+    r = command(own_bus, {"type": "move", "effector": "left_hand", "delta": [0, 0, 0.01]})
     assert r["error"]["field"] == "robot_link" and r["error"]["kind"] == "unavailable"
-    texts = [e["text"] for e in events.json(bus.keys.control_events)]
+    texts = [e["text"] for e in events.json(own_bus.keys.control_events)]
     assert any(t.startswith("robot link lost") for t in texts), texts
-    stack.start("robot")
-    state = stack.wait_state(bus, lambda s: s["epoch"] != epoch and settled(s), timeout=60)
+    own_stack.start("robot")
+    state = own_stack.wait_state(own_bus, lambda s: s["epoch"] != epoch and settled(s), timeout=60)
     assert state["robot_link"] == "ok"
-    c = collect(bus, 3.0, bus.keys.control_state, bus.keys.robot_truth, bus.keys.robot_commands)
-    assert_standing(c.json(bus.keys.control_state), c.json(bus.keys.robot_truth), 3.0)
-    assert len(c.samples[bus.keys.robot_commands]) > 750      # commanding again (nominally 1500 in 3 s)
+    c = collect(own_bus, 3.0, own_bus.keys.control_state, own_bus.keys.robot_truth, own_bus.keys.robot_commands)
+    assert_standing(c.json(own_bus.keys.control_state), c.json(own_bus.keys.robot_truth), 3.0)
+    assert len(c.samples[own_bus.keys.robot_commands]) > 750      # commanding again (nominally 1500 in 3 s)
     events.close()
-    texts = [e["text"] for e in events.json(bus.keys.control_events)]
+    texts = [e["text"] for e in events.json(own_bus.keys.control_events)]
     assert any("robot link ok" in t for t in texts) and any("(re)initialised" in t for t in texts)
 
 
-def test_reset_with_a_scenario_restarts_robot_and_control(stack, bus):
-    epoch = stack.wait_state(bus)["epoch"]
-    r = command(bus, {"type": "reset", "scenario": "hand_push"})
+def test_reset_with_a_scenario_restarts_robot_and_control(own_stack, own_bus):
+    epoch = own_stack.wait_state(own_bus)["epoch"]
+    r = command(own_bus, {"type": "reset", "scenario": "hand_push"})
     assert r["ok"] and r["result"]["scenario"] == "hand_push", r
-    state = stack.wait_state(bus, lambda s: s["epoch"] != epoch and s["scenario"] == "hand_push" and settled(s),
-                             timeout=30)
+    state = own_stack.wait_state(own_bus, lambda s: s["epoch"] != epoch and s["scenario"] == "hand_push"
+                                 and settled(s), timeout=30)
     assert state["control_time"] < 5.0 and state["mode"] == "seiko"
-    world = bus.request(bus.keys.robot_world)
+    world = own_bus.request(own_bus.keys.robot_world)
     assert world["world"][0]["type"] == "wall"
-    r = command(bus, {"type": "reset", "scenario": "no_such"})
+    r = command(own_bus, {"type": "reset", "scenario": "no_such"})
     assert r["error"]["field"] == "reset.scenario" and r["error"]["kind"] == "not_found"
+
+
+def test_reset_to_a_scenario_starts_the_robot_at_its_initial_posture(robot, own_stack, own_bus):
+    """The robot node's simulation after ``reset`` (as after ``seiko run --scenario``) stands at the
+    scenario's ``initial.joints``: measured before its first move (0.5 s), within the servos' sag."""
+    from server.runner import initial_posture
+    from server.scenario import load_scenario
+
+    q0 = initial_posture(robot, load_scenario("hand_support_disturbance"))[7:]
+    epoch = own_stack.wait_state(own_bus)["epoch"]
+    states = Collector(own_bus, own_bus.keys.control_state)
+    r = command(own_bus, {"type": "reset", "scenario": "hand_support_disturbance"})
+    assert r["ok"], r
+    own_stack.wait_state(own_bus, lambda s: s["epoch"] != epoch and s["time"] is not None and s["time"] > 0.5, 30)
+    states.close()
+    early = [s for s in states.json(own_bus.keys.control_state) if s["epoch"] != epoch and s["time"] is not None
+             and 0.1 < s["control_time"] < 0.45]
+    assert early, "no state of the new epoch before the first move"
+    for s in early:                          # (a stall of the shared machine may report the link lost: not checked)
+        err = np.abs(np.subtract(s["joints_measured"], q0))
+        assert err.max() < 0.03, (s["control_time"], robot.joint_names[int(err.argmax())], err.max())
+        assert s["scenario"] == "hand_support_disturbance"

@@ -1,4 +1,5 @@
-"""``seiko run``: every node as a child process, URLs printed, a crashed node restarted, clean stop.
+"""``seiko run``: every node as a child process, URLs printed, a crashed node restarted, clean stop,
+the live state served to Rerun's bundled web viewer (``--rerun-serve``).
 
 Also runs ``examples/bus_client.py`` against it (read the state, send a command, print the reply).
 """
@@ -17,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from server.nodes.harness import free_port
+from server.nodes.harness import LocalStack, free_port
 
 pytestmark = pytest.mark.timeout(300)
 ROOT = Path(__file__).resolve().parents[1]
@@ -43,19 +44,25 @@ def wait_health(port: int, predicate, timeout: float = 120.0) -> dict:
 
 
 def test_seiko_run_starts_restarts_and_stops_everything(tmp_path):
-    bus_port, api_port, web_port = free_port(), free_port(), free_port()
+    bus_port, api_port, web_port, grpc_port, viewer_port = (free_port() for _ in range(5))
     prefix = f"run{os.getpid()}"
     log = open(tmp_path / "run.log", "w+")               # noqa: SIM115 - read back below
     proc = subprocess.Popen([sys.executable, "-m", "server.cli", "run", "--bus-port", str(bus_port), "--api-port",
                              str(api_port), "--web-port", str(web_port), "--prefix", prefix,
-                             "--recordings-dir", str(tmp_path / "rec")], stdout=log, stderr=subprocess.STDOUT,
-                            env={**os.environ, "OPENBLAS_NUM_THREADS": "1"})
+                             "--recordings-dir", str(tmp_path / "rec"), "--rerun-serve", "--rerun-grpc-port",
+                             str(grpc_port), "--rerun-web-port", str(viewer_port)], stdout=log,
+                            stderr=subprocess.STDOUT, env={**os.environ, "OPENBLAS_NUM_THREADS": "1"})
     try:
         h = wait_health(api_port, lambda h: h["ok"] and {"robot", "control", "api", "recorder"} <= set(h["nodes"]))
         assert h["robot_link"] == "ok" and "bus" in h["nodes"]
         out = (tmp_path / "run.log").read_text()
         assert f"api     http://127.0.0.1:{api_port}/api" in out and f"bus     tcp/127.0.0.1:{bus_port}" in out
         assert re.search(r"web     (http://127\.0\.0\.1:\d+|not installed)", out)
+        viewer = f"http://127.0.0.1:{viewer_port}/?url=rerun%2Bhttp://127.0.0.1:{grpc_port}/proxy"
+        assert f"rerun   {viewer}" in out
+        LocalStack.wait_port(viewer_port, 30)                       # the recorder is alive before it serves
+        with urllib.request.urlopen(viewer, timeout=10) as page:     # the recorder serves the bundled viewer
+            assert page.status == 200 and b"Rerun" in page.read()
         pids = dict(re.findall(r"(\w+) \(pid (\d+)\)", out))
 
         for _ in range(3):        # a stall of the shared machine can refuse the command (robot_link): retry

@@ -1,9 +1,16 @@
-"""Rerun recordings read back with rerun-sdk 0.41 (server/recording.py)."""
+"""Rerun recordings read back with rerun-sdk 0.41 (server/recording.py), to a file and served live."""
+
+import socket
+import subprocess
+import time
+import urllib.request
 
 import numpy as np
 import pytest
+from conftest import rerun_cli
 
-from server.recording import Recorder, RecordingReader, contact_force_path, default_blueprint
+from server.nodes.harness import free_port
+from server.recording import Recorder, RecordingReader, Serve, contact_force_path, default_blueprint
 from server.runner import ScenarioRunner
 
 EFFECTORS = ("left_foot", "right_foot", "left_hand", "right_hand")
@@ -124,3 +131,58 @@ def test_chunked_writes_keep_every_sample(robot, tmp_path):
 def test_default_blueprint_builds():
     bp = default_blueprint(list(EFFECTORS))
     assert type(bp).__name__ == "Blueprint"
+
+
+def refused(port: int) -> bool:
+    with socket.socket() as s:
+        return s.connect_ex(("127.0.0.1", port)) != 0
+
+
+def test_a_served_recorder_streams_the_file_entities_to_a_grpc_client_and_serves_the_viewer(robot, tmp_path):
+    """A Recorder writing a file and serving at once (``seiko recorder --rerun-serve``): a real gRPC
+    client (``rerun download`` of the wheel) receives what the file holds, the runner's entity paths
+    and the last sample; the bundled web viewer's page is served on its port. Nothing is mocked."""
+    grpc_port, web_port = free_port(), free_port()
+    path = tmp_path / "served.rrd"
+    runner = ScenarioRunner("hand_push", robot=robot, controller="kinematic")
+    rec = Recorder(path, robot, meshes=False, world=runner.scenario.world, recording_name="live",
+                   serve=Serve(grpc_port, web_port))
+    assert rec.grpc_url == f"rerun+http://127.0.0.1:{grpc_port}/proxy"
+    assert rec.viewer_url == f"http://127.0.0.1:{web_port}/?url=rerun%2Bhttp://127.0.0.1:{grpc_port}/proxy"
+    runner.run(duration=0.1, on_tick=lambda r: rec.log_retargeter(r.time, r.retargeter, 0.5))
+    rec.flush()
+    final = runner.retargeter.desired_wrench("left_foot")[:3].copy()
+    with urllib.request.urlopen(rec.viewer_url, timeout=10) as page:
+        assert page.status == 200 and b"Rerun" in page.read()
+    with pytest.raises(OSError, match=f"127.0.0.1:{grpc_port}"):      # the port is taken: said, not logged
+        Recorder(None, robot, meshes=False, serve=Serve(grpc_port, None))
+    out = tmp_path / "download"
+    client = subprocess.Popen([rerun_cli(), "download", "-o", str(out), rec.grpc_url],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        got, size, stable = out / "output.rrd", -1, time.monotonic()
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and not (size > 0 and time.monotonic() - stable > 1.0):
+            now = got.stat().st_size if got.exists() else 0
+            if now != size:
+                size, stable = now, time.monotonic()
+            time.sleep(0.05)
+    finally:
+        client.terminate()
+        client.wait(10)
+    rec.close()
+    deadline = time.monotonic() + 10                                 # closing the Recorder stops the server
+    while not refused(grpc_port) and time.monotonic() < deadline:    # (Rerun's server thread, shortly after)
+        time.sleep(0.05)
+    assert refused(grpc_port)
+    with RecordingReader(path) as f, RecordingReader(got) as g:
+        assert g.entities() == f.entities() and expected_entities() - {"/scenario", "/events"} <= g.entities()
+        t, force = column(g.dataframe(), "/contacts/left_foot/force/desired")
+        t_file, force_file = column(f.dataframe(), "/contacts/left_foot/force/desired")
+    assert len(t) == 50 and t[0] == pytest.approx(0.002) and t[-1] == pytest.approx(0.1)   # one sample per tick
+    assert np.array_equal(t, t_file) and np.array_equal(force, force_file) and np.abs(force[-1] - final).max() < 1e-6
+
+
+def test_a_recorder_needs_a_sink(robot):
+    with pytest.raises(ValueError, match="path"):
+        Recorder(None, robot, meshes=False)

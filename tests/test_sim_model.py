@@ -219,6 +219,58 @@ def test_bad_model_errors_and_disturbances_are_rejected(robot, sim):
         Simulation(robot, servo_gain=3.0)
 
 
+NAN, INF = float("nan"), float("inf")
+VALID = {Disturbance: {"body": "torso", "force": [0, 0, -10], "torque": [0, 0, 0], "duration": 1.0},
+         Wall: {"type": "wall", "position": [1, 0, 1], "normal": [-1, 0, 0], "size": [1, 2], "thickness": 0.05,
+                "friction": 0.8},
+         Box: {"type": "box", "size": [0.1, 1, 1], "position": [0, 0, 0], "rpy": [0, 0, 0], "friction": 0.8},
+         Payload: {"effector": "left_hand", "mass": 1.0},
+         ModelError: {"mass_scale": 1.0, "stiffness_scale": 1.0}}
+# (model, field, bad value, the error's location, pydantic error type)
+BAD_NUMBERS = [
+    (Disturbance, "force", [0, NAN, 0], ("force", 1), "finite_number"),
+    (Disturbance, "force", [INF, 0, 0], ("force", 0), "finite_number"),
+    (Disturbance, "force", [0, 0], ("force", 2), "missing"),
+    (Disturbance, "force", [0, 0, 0, 0], ("force",), "too_long"),
+    (Disturbance, "force", [0, True, 0], ("force", 1), "float_type"),
+    (Disturbance, "torque", [0, 0, -INF], ("torque", 2), "finite_number"),
+    (Disturbance, "torque", "1 2 3", ("torque",), "tuple_type"),
+    (Disturbance, "duration", NAN, ("duration",), "finite_number"),
+    (Disturbance, "duration", INF, ("duration",), "finite_number"),
+    (Disturbance, "duration", "1.0", ("duration",), "float_type"),
+    (Wall, "position", [1, NAN, 1], ("position", 1), "finite_number"),
+    (Wall, "normal", [-1, 0], ("normal", 2), "missing"),
+    (Wall, "size", [INF, 1], ("size", 0), "finite_number"),
+    (Wall, "thickness", NAN, ("thickness",), "finite_number"),
+    (Wall, "friction", INF, ("friction",), "finite_number"),
+    (Box, "size", [0.1, NAN, 1], ("size", 1), "finite_number"),
+    (Box, "size", [0.1, 0.0, 1], ("size", 1), "greater_than"),
+    (Box, "rpy", [0, 0, INF], ("rpy", 2), "finite_number"),
+    (Box, "position", [0, 0, 0, 1], ("position",), "too_long"),
+    (Payload, "mass", NAN, ("mass",), "finite_number"),
+    (ModelError, "mass_scale", INF, ("mass_scale",), "finite_number"),
+    (ModelError, "stiffness_scale", NAN, ("stiffness_scale",), "finite_number"),
+    (ModelError, "stiffness_scale", False, ("stiffness_scale",), "float_type"),
+]
+
+
+@pytest.mark.parametrize("model, field, value, loc, kind", BAD_NUMBERS,
+                         ids=[f"{m.__name__}.{f}={v!r}" for m, f, v, _, _ in BAD_NUMBERS])
+def test_non_finite_numbers_and_wrong_lengths_are_rejected_naming_the_field(model, field, value, loc, kind):
+    model.model_validate(VALID[model])                       # the valid entry passes
+    with pytest.raises(ValidationError) as err:
+        model.model_validate({**VALID[model], field: value})
+    errors = err.value.errors()
+    assert len(errors) == 1 and errors[0]["loc"] == loc and errors[0]["type"] == kind, errors
+    assert str(err.value).splitlines()[1] == ".".join(map(str, loc))   # the message names the field
+
+
+def test_a_disturbance_from_json_with_nan_names_the_field():
+    with pytest.raises(ValidationError) as err:
+        Disturbance.model_validate_json('{"body": "torso", "force": [0, NaN, 0], "duration": 1}')
+    assert err.value.errors()[0]["loc"] == ("force", 1) and "finite" in err.value.errors()[0]["msg"]
+
+
 def test_disturbance_body_aliases(robot, sim):
     links = sim.sim_model.links
     assert links["torso"] == links["torso_2_link"]

@@ -86,13 +86,9 @@ class ControllerCommand(ControllerSwitch):
 
 
 class DisturbanceCommand(Disturbance):
-    """``sim.spec.Disturbance`` with the scenario's strict finite numbers (no ``true`` or ``"1"`` for a
-    number; ``Disturbance`` itself coerces them)."""
+    """``sim.spec.Disturbance`` (strict finite numbers: no NaN, ``true`` or ``"1"`` for a number)."""
 
     type: Literal["disturbance"]
-    force: Vec3 = (0.0, 0.0, 0.0)
-    torque: Vec3 = (0.0, 0.0, 0.0)
-    duration: Positive
 
 
 class ResetCommand(_Base):
@@ -138,7 +134,7 @@ def error_message(err: dict) -> str:
         tag = (err.get("ctx") or {}).get("tag")
         return f"unknown command type {tag!r}; one of: {', '.join(COMMAND_TYPES)}"
     msg = err["msg"].removeprefix("Value error, ")
-    if kind == "finite_number" or msg == "must be finite":
+    if kind == "finite_number":
         return f"must be a finite number (NaN or inf given): {err.get('input')!r}"
     if "input" in err and not isinstance(err["input"], dict | list):
         msg += f", got {err['input']!r}"

@@ -11,6 +11,9 @@ Threads (the GIL is shared, so each one stays short):
 - **commands**: answers ``P/control/command`` (validate, apply under the lock, reply);
 - **forwarder**: sends scenario disturbances to the robot node without blocking the loop.
 
+Start: the pipeline starts at the scenario's initial posture (``server.runner.initial_posture``, the
+robot node's too) with its initial contacts, until the first sensor frame.
+
 Recovery: a sensor frame with a new ``epoch`` (the robot restarted or was reset) re-initialises the
 pipeline from that frame — measured joints, IMU orientation, the base placed so the initial support
 contacts are centred on the origin at z = 0 (``controller.robot.place_on_floor``) — with the
@@ -60,6 +63,7 @@ from server.protocol import (
     ok_reply,
     read_frame,
 )
+from server.runner import initial_posture
 from server.scenario import RobotInfo, Scenario, ScenarioError, list_scenarios, load_scenario
 
 
@@ -75,6 +79,7 @@ class ControlNode:
         self.scenario = scenario or Scenario(name="live", duration=1e9)
         self.link_timeout = link_timeout
         self.pipeline = ControlPipeline(robot, mode)
+        self._reset_pipeline(initial_posture(robot, self.scenario))
         self.retargeting_ms = 0.0
         step = self.pipeline.retargeter.step
 
@@ -126,14 +131,17 @@ class ControlNode:
         self.dispatcher = CommandDispatcher(self.scenario, self.pipeline.retargeter, ModeSwitch(self), RobotPlant(self))
         self._phases = {n: s.phase for n, s in self.pipeline.retargeter.contacts.items()}
 
+    def _reset_pipeline(self, q: np.ndarray) -> None:
+        """The pipeline at posture ``q`` (nq) with the scenario's initial contacts and normals."""
+        init = self.scenario.initial
+        self.pipeline.reset(q, list(init.contacts), {k: np.asarray(v, float) for k, v in init.normals.items()})
+
     def _initialise(self, epoch: int) -> None:
         """Restart the pipeline from the measured posture of the current frame (``self.m``)."""
         init, robot = self.scenario.initial, self.robot
         q = np.concatenate([np.zeros(3), self.m.imu_quaternion, self.m.joint_positions])
         feet = [robot.frame_ids[n] for n in init.contacts if robot.effectors[n].kind == "plane"]
-        q = place_on_floor(robot.model, q, feet)
-        normals = {k: np.asarray(v, float) for k, v in init.normals.items()}
-        self.pipeline.reset(q, list(init.contacts), normals)
+        self._reset_pipeline(place_on_floor(robot.model, q, feet))
         self.epoch, self.ticks, self.fell, self.fault = epoch, 0, False, False
         self.t_init = self.m.time
         self._new_dispatcher()

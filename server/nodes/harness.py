@@ -118,9 +118,18 @@ class LocalStack:
                 raise TimeoutError(f"nodes not alive after {timeout} s: {set(nodes) - bus.alive()}")
             time.sleep(0.1)
 
-    def close(self) -> None:
-        for name in list(self.procs)[::-1]:
-            self.stop(name)
+    def close(self, timeout: float = 10.0) -> None:
+        """SIGTERM every process at once (the hub last), then wait for each (SIGKILL after ``timeout`` s)."""
+        hub = self.procs.pop("bus", None)
+        for proc in self.procs.values():
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + timeout
+        for name in list(self.procs):
+            self.stop(name, timeout=max(0.1, deadline - time.monotonic()))
+        if hub is not None:
+            self.procs["bus"] = hub
+            self.stop("bus", timeout=timeout)
         for log in self._logs:
             log.close()
 

@@ -8,8 +8,9 @@ a scenario run (``contacts/<e>/force/desired``, ``effectors/<e>/position/target`
 (``out/recordings`` by default) as ``<name>.rrd``; start and stop through ``P/recorder/request``
 (the control node forwards the ``recording`` teleop command there).
 
-With ``--rerun-serve`` the node also serves Rerun's web viewer and streams the live state to it for
-as long as it runs (a second Recorder whose sink is the gRPC server instead of a file).
+With ``--rerun-serve`` the node also streams the live state, for as long as it runs, to Rerun's
+gRPC server and the web viewer bundled in the wheel (a second Recorder whose sink is
+``server.recording.Serve`` instead of a file; the same entity paths; flushed every 0.2 s).
 
 Running in its own process keeps Rerun off the 500 Hz control loop.
 """
@@ -29,10 +30,11 @@ import zenoh
 
 from server.bus import Bus, query_json, serve_queries
 from server.nodes.commands import RECORDING_NAME
-from server.protocol import PROTOCOL, error_reply, ok_reply
-from server.recording import Recorder, contact_force_path
+from server.protocol import PROTOCOL, STATE_RATE_HZ, error_reply, ok_reply
+from server.recording import Recorder, Serve, contact_force_path
 
 DEFAULT_DIR = Path("out/recordings")
+LIVE_FLUSH_S = 0.2        # s between flushes of the served live stream (the viewer's latency)
 
 
 class _Contact:
@@ -71,16 +73,30 @@ class StateView:
 
 
 class LiveRecorder:
-    """One Recorder fed with state messages (and events, truth) on the recorder node's thread."""
+    """One Recorder fed with state messages (and events, truth) on the recorder node's thread.
 
-    def __init__(self, recorder: Recorder, name: str, path: Path | None):
+    A file recording keeps one robot epoch: it stops taking samples when the robot is reset. With
+    ``across_resets`` (the served live stream) a new epoch goes on where the last one stopped: its
+    robot times are shifted by :attr:`offset` s so that ``sim_time`` keeps increasing."""
+
+    def __init__(self, recorder: Recorder, name: str, path: Path | None, *, across_resets: bool = False):
         self.recorder, self.name, self.path = recorder, name, path
         self.samples, self.started = 0, time.time()
-        self._last_t = -1.0
+        self.across_resets = across_resets
+        self.epoch, self.offset = None, 0.0
+        self._last_t = -1.0                           # s on the recording's timeline
 
     def log_state(self, msg: dict) -> None:
-        t = msg.get("time")
-        if t is None or t <= self._last_t:            # before the robot's first frame, or a reset
+        if msg.get("time") is None:                   # before the robot's first frame
+            return
+        if msg.get("epoch") != self.epoch:
+            if self.epoch is not None and not self.across_resets:
+                return                                # a reset: this recording is over
+            if self.epoch is not None:
+                self.offset = self._last_t + 1.0 / STATE_RATE_HZ - msg["time"]
+            self.epoch = msg.get("epoch")
+        t = msg["time"] + self.offset
+        if t <= self._last_t:
             return
         self._last_t = t
         view = StateView(msg)
@@ -94,11 +110,11 @@ class LiveRecorder:
         self.samples += 1
 
     def log_truth(self, msg: dict) -> None:
-        if msg.get("time") is not None and msg["time"] > 0 and self._last_t >= 0:
-            self.recorder.scalars("robot/base/truth", msg["time"], msg["base_position"])
+        if msg.get("time") is not None and msg["time"] > 0 and self._last_t >= 0 and msg.get("epoch") == self.epoch:
+            self.recorder.scalars("robot/base/truth", msg["time"] + self.offset, msg["base_position"])
 
     def log_event(self, msg: dict) -> None:
-        t = msg.get("time") if msg.get("time") is not None else max(self._last_t, 0.0)
+        t = msg["time"] + self.offset if msg.get("time") is not None else max(self._last_t, 0.0)
         self.recorder.text("events", t, msg["text"], msg.get("level", "INFO"))
 
     def describe(self) -> dict:
@@ -110,7 +126,7 @@ class RecorderNode:
     """Subscribes to the state, truth and events; starts and stops file recordings on request."""
 
     def __init__(self, bus: Bus, robot, directory: Path = DEFAULT_DIR, *, meshes: bool = True,
-                 serve_url: str | None = None):
+                 serve: Serve | None = None):
         self.bus, self.robot, self.keys = bus, robot, bus.keys
         self.directory = Path(directory)
         self.meshes = meshes
@@ -125,17 +141,18 @@ class RecorderNode:
                                       ("event", self.keys.control_events))]
         self.pub_status = bus.json_publisher(self.keys.recorder_status)
         self._servers = [serve_queries(s, self.keys.recorder_request, self._request, "recorder")]
-        if serve_url is not None:
-            self.live = LiveRecorder(self._make(None, serve_url), "live", None)
+        if serve is not None:
+            self.live = LiveRecorder(Recorder(None, robot, world=self._world(), meshes=meshes, recording_name="live",
+                                              serve=serve), "live", None, across_resets=True)
 
     def _queue(self, kind: str, sample) -> None:        # Zenoh callback: copy only
         self.inbox.append((kind, sample.payload.to_bytes()))
 
-    def _make(self, path: Path | None, serve_url: str | None = None) -> Recorder:
-        world = self._world()
-        if serve_url is None:
-            return Recorder(path, self.robot, world=world, meshes=self.meshes, recording_name=path.stem)
-        return served_recorder(self.robot, serve_url, world=world, meshes=self.meshes)
+    def open_file(self, path: Path, name: str | None = None) -> LiveRecorder:
+        """A file recording of the live state to ``path`` (the world asked of the robot node)."""
+        name = name or path.stem
+        return LiveRecorder(Recorder(path, self.robot, world=self._world(), meshes=self.meshes, recording_name=name),
+                            name, path)
 
     def _world(self) -> list:
         from pydantic import TypeAdapter
@@ -175,7 +192,7 @@ class RecorderNode:
                                    "refused", "recording")
             if path.exists():
                 return error_reply("recording.name", f"{path.name} exists", "refused", "recording")
-            self.active = LiveRecorder(self._make(path), name, path)
+            self.active = self.open_file(path, name)
         self._publish_status()
         return ok_reply("recording", self.active.describe())
 
@@ -197,7 +214,7 @@ class RecorderNode:
 
     # --- loop -----------------------------------------------------------------------------------
     def run(self, stop: threading.Event) -> None:
-        next_status = 0.0
+        next_status = next_flush = 0.0
         while not stop.is_set():
             if not self.inbox:
                 time.sleep(0.005)
@@ -208,6 +225,10 @@ class RecorderNode:
                     for rec in (self.active, self.live):
                         if rec is not None:
                             getattr(rec, f"log_{kind}")(msg)
+            if self.live is not None and time.monotonic() >= next_flush:
+                next_flush = time.monotonic() + LIVE_FLUSH_S
+                with self.lock:
+                    self.live.recorder.flush()
             if time.monotonic() >= next_status:
                 next_status = time.monotonic() + 1.0
                 try:
@@ -230,34 +251,3 @@ def warm_up(robot, meshes: bool) -> float:
     with tempfile.TemporaryDirectory() as tmp:
         Recorder(Path(tmp) / "warm.rrd", robot, meshes=meshes).close()
     return time.perf_counter() - t0
-
-
-def served_recorder(robot, url: str, **kwargs) -> Recorder:
-    """A :class:`Recorder` whose stream goes to the Rerun gRPC server at ``url`` instead of a file.
-
-    ``Recorder`` opens its stream with ``save(path)``; the stream's ``save`` is replaced before the
-    Recorder uses it, so everything it logs (blueprint, meshes, world) reaches the viewer.
-    """
-    import rerun as rr
-
-    original = rr.RecordingStream
-
-    class _Stream(original):
-        def save(self, path, default_blueprint=None):  # noqa: ARG002 - the file is replaced by the server
-            self.set_sinks(rr.GrpcSink(url), default_blueprint=default_blueprint)
-
-    rr.RecordingStream = _Stream
-    try:
-        return Recorder(Path("unused.rrd"), robot, recording_name="live", **kwargs)
-    finally:
-        rr.RecordingStream = original
-
-
-def serve_viewer(grpc_port: int, web_port: int) -> str:
-    """Start Rerun's gRPC server and web viewer in this process; returns the gRPC URL."""
-    import rerun as rr
-
-    holder = rr.RecordingStream("seiko_teleop_server")
-    url = rr.serve_grpc(grpc_port=grpc_port, recording=holder)
-    rr.serve_web_viewer(web_port=web_port, open_browser=False, connect_to=url)
-    return url

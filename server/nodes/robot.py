@@ -70,12 +70,18 @@ class TickStats:
 
 
 def make_simulation(robot, scenario=None):
-    """A :class:`sim.Simulation` with the scenario's world and model error, reset to ``q_default``."""
+    """A :class:`sim.Simulation` with the scenario's world and model error, at the scenario's initial
+    posture (``server.runner.initial_posture``: ``initial.joints`` applied, soles on the floor, as
+    the lockstep runner starts), or at ``q_default`` without a scenario."""
     from sim import Simulation
 
-    world = list(scenario.world) if scenario is not None else []
-    error = scenario.model_error if scenario is not None else None
-    return Simulation(robot, world=world, model_error=error)
+    if scenario is None:
+        return Simulation(robot)
+    from server.runner import initial_posture
+
+    sim = Simulation(robot, world=list(scenario.world), model_error=scenario.model_error)
+    sim.reset(initial_posture(robot, scenario))
+    return sim
 
 
 class RobotNode:
@@ -162,14 +168,14 @@ class RobotNode:
                 return error_reply("disturbance.body", str(exc), command=kind)
             return self._run_op(lambda: self.sim.apply_disturbance(d), kind, {"body": d.body})
         if kind == "reset":
+            from server.scenario import ScenarioError, load_scenario
             scenario = body.get("scenario", self.scenario)
-            if isinstance(scenario, str):
-                from server.scenario import ScenarioError, load_scenario
-                try:
+            try:
+                if isinstance(scenario, str):
                     scenario = load_scenario(scenario)
-                except ScenarioError as exc:
-                    return error_reply("reset.scenario", str(exc), command=kind)
-            sim = make_simulation(self.robot, scenario)     # built here, swapped in by the loop
+                sim = make_simulation(self.robot, scenario)     # built here, swapped in by the loop
+            except ScenarioError as exc:
+                return error_reply("reset.scenario", str(exc), command=kind)
 
             def swap():
                 self.sim, self.scenario = sim, scenario
