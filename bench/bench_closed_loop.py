@@ -15,8 +15,11 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import argparse  # noqa: E402
 import json  # noqa: E402
 
+from machine import machine  # noqa: E402
+
 from controller import load_robot  # noqa: E402
 from server.runner import ScenarioRunner  # noqa: E402
+from server.scenario import load_scenario  # noqa: E402
 
 
 def main() -> None:
@@ -25,9 +28,9 @@ def main() -> None:
     p.add_argument("--mode", default="seiko")
     args = p.parse_args()
     robot = load_robot()
-    out = {"machine": {"cores": os.cpu_count(), "load_average": os.getloadavg()}}
+    out = {"machine": machine()}
     for name in args.scenarios:
-        m = ScenarioRunner(name, robot=robot, controller=args.mode).run()
+        m = ScenarioRunner(load_scenario(name).with_controller(args.mode), robot=robot).run()
         t = m["timing_ms"]
         out[name] = {"sim_time_s": m["sim_time_s"], "wall_time_s": round(m["wall_time_s"], 2),
                      "realtime_factor": round(m["realtime_factor"], 2), "fell": m["fell"],

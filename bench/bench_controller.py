@@ -19,6 +19,7 @@ import json  # noqa: E402
 import time  # noqa: E402
 
 import numpy as np  # noqa: E402
+from machine import machine  # noqa: E402
 
 from controller import load_robot  # noqa: E402
 from server.runner import ScenarioRunner  # noqa: E402
@@ -61,7 +62,7 @@ def main() -> None:
     p.add_argument("--warmup", type=float, default=3.0)
     args = p.parse_args()
     robot = load_robot()
-    out = {"machine": {"cores": os.cpu_count(), "load_average": os.getloadavg()}}
+    out = {"machine": machine()}
     out["feet"] = case(robot, "feet", [], {"contacts": ["left_foot", "right_foot"]}, [], args.warmup, args.ticks)
     wall = [{"type": "wall", "position": [0.427, 0.353, 0.977], "normal": [-1, 0, 0]}]
     out["feet_and_hand"] = case(robot, "feet_and_hand", wall,

@@ -68,7 +68,9 @@ def main() -> None:
     robot = load_robot()
     base = load_scenario("torso_pushes")
     pushes = [e.at for e in base.events if e.kind == "disturbance"]
-    out = {"machine": {"cores": os.cpu_count(), "load_average": os.getloadavg()}, "runs": {}}
+    from machine import machine  # bench/ is on sys.path when run as a script
+
+    out = {"machine": machine(), "runs": {}}
     traces: dict[float, np.ndarray] = {}
     for kd in args.kd:
         scn = base.model_copy(update={"controller_gains": base.controller_gains.model_copy(update={"gain_d": kd})})

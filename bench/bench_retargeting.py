@@ -25,10 +25,10 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import argparse  # noqa: E402
 import json  # noqa: E402
 import platform  # noqa: E402
-import subprocess  # noqa: E402
 import time  # noqa: E402
 
 import numpy as np  # noqa: E402
+from machine import cpu_model  # noqa: E402
 
 from controller import Retargeter, load_robot  # noqa: E402
 
@@ -100,16 +100,6 @@ def run_case(robot, case: str, ticks: int, warmup: float, breakdown: bool) -> di
         medians = sum(v["median"] for k, v in out["breakdown_ms"].items() if k != "proxsuite_run_time")
         out["breakdown_ms"]["rest_median"] = round(out["step_ms"]["median"] - medians, 4)
     return out
-
-
-def cpu_model() -> str:
-    try:
-        for line in subprocess.run(["lscpu"], capture_output=True, text=True, check=True).stdout.splitlines():
-            if line.startswith("Model name:"):
-                return line.split(":", 1)[1].strip()
-    except (OSError, subprocess.CalledProcessError):
-        pass
-    return platform.processor() or "unknown"
 
 
 def main() -> None:

@@ -25,11 +25,11 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import argparse  # noqa: E402
 import json  # noqa: E402
 import platform  # noqa: E402
-import subprocess  # noqa: E402
 import time  # noqa: E402
 
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
+from machine import cpu_model  # noqa: E402
 
 from controller.robot import load_robot  # noqa: E402
 from sim import Simulation  # noqa: E402
@@ -39,17 +39,6 @@ def stats_us(samples_s) -> dict[str, float]:
     a = np.asarray(samples_s) * 1e6
     return {"median": round(float(np.median(a)), 2), "p99": round(float(np.percentile(a, 99)), 2),
             "max": round(float(a.max()), 2), "mean": round(float(a.mean()), 2)}
-
-
-def cpu_model() -> str:
-    try:
-        out = subprocess.run(["lscpu"], capture_output=True, text=True, check=True).stdout
-        for line in out.splitlines():
-            if line.startswith("Model name:"):
-                return line.split(":", 1)[1].strip()
-    except (OSError, subprocess.CalledProcessError):
-        pass
-    return platform.processor() or "unknown"
 
 
 def main() -> None:

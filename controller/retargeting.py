@@ -24,14 +24,13 @@ import pinocchio as pin
 import proxsuite
 
 from controller.contacts import PLANE_ROWS, POINT_ROWS, plane_polytope_matrix, point_polytope_matrix, polytope_offset
+from controller.dense_qp import SOLVED, DenseQP
 from controller.equilibrium import EquilibriumModel
 from controller.errors import SolverError
 from controller.geometry import clamp_norm, rotation_error
 from controller.robot import Robot
 from controller.switching import ContactState
 
-SOLVED = proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
-MAX_ITER, MAX_ITER_IN = 1000, 200  # ProxSuite outer / inner iteration caps per solve
 RATE_RELAXATION = 10.0   # × wrench-rate limits in the fallback solve of an infeasible tick
 
 
@@ -79,15 +78,12 @@ class RetargetingQP:
         self.rate_limits = np.concatenate([e.rate_limits for e in self.effectors])
         self.eq = EquilibriumModel(robot)
         # preallocated problem data
-        self.H = np.zeros((self.nx, self.nx))
-        self.g = np.zeros(self.nx)
-        self.A = np.zeros((self.n_eq, self.nx))
-        self.b = np.zeros(self.n_eq)
-        self.C = np.zeros((self.n_in, self.nx))
-        self.l = np.zeros(self.n_in)
-        self.u = np.zeros(self.n_in)
-        self.l_box = np.zeros(self.nx)
-        self.u_box = np.zeros(self.nx)
+        self.dense = DenseQP(self.nx, self.n_eq, self.n_in, box=True, eps_abs=eps_abs)
+        d = self.dense
+        self.H, self.g, self.A, self.b, self.C, self.l, self.u = d.H, d.g, d.A, d.b, d.C, d.l, d.u
+        self.l_box, self.u_box = d.l_box, d.u_box
+        #: the ProxSuite object (settings, results)
+        self.qp = d.qp
         self.joint_weight_diag = np.zeros(self.nx)
         self.joint_weight_diag[:6] = robot.base_weight
         self.joint_weight_diag[6:nv] = robot.posture_velocity_weight + robot.posture_weight
@@ -120,17 +116,6 @@ class RetargetingQP:
         self._wrench_diag = np.arange(nv, self.nx) * (self.nx + 1)   # flat indices of that diagonal
         self._pose_rows = 0      # pose rows in use: 6 per free effector, 3 per enabled point contact
         self._structure: tuple[bool, ...] | None = None
-        self.qp = proxsuite.proxqp.dense.QP(self.nx, self.n_eq, self.n_in, True)
-        self.qp.settings.eps_abs = eps_abs
-        self.qp.settings.eps_rel = 0.0
-        # bounded work per tick: ProxSuite's semi-smooth Newton can cycle up to its default
-        # 1500 inner steps per outer step on degenerate active sets (seen at contact switches);
-        # capped, the outer augmented-Lagrangian loop takes over
-        self.qp.settings.max_iter = MAX_ITER
-        self.qp.settings.max_iter_in = MAX_ITER_IN
-        self.qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
-        self.initialised = False
-        self.cold_restarts = 0
         self.relaxations = 0
         self.relaxed = False
         self.last_status = None
@@ -256,30 +241,27 @@ class RetargetingQP:
         self.u_box[6:nv] = np.maximum(np.minimum(robot.velocity_limit, (robot.position_upper - qj) / dt), 0.0)
         self._A_j, self._F_j = A_j, F_j
 
+    @property
+    def initialised(self) -> bool:
+        """False forces a cold start at the next solve (set after a failed tick)."""
+        return self.dense.initialised
+
+    @initialised.setter
+    def initialised(self, value: bool) -> None:
+        self.dense.initialised = value
+
+    @property
+    def cold_restarts(self) -> int:
+        """Warm solves that failed and were retried from scratch (count)."""
+        return self.dense.cold_restarts
+
     def solve(self) -> np.ndarray:
         """Solve the built problem; raises :class:`SolverError` unless ProxSuite reports success."""
-        qp = self.qp
-        if not self.initialised:
-            qp.init(self.H, self.g, self.A, self.b, self.C, self.l, self.u, self.l_box, self.u_box)
-            self.initialised = True
-        else:
-            qp.update(H=self.H, g=self.g, A=self.A, b=self.b, C=self.C, l=self.l, u=self.u,
-                      l_box=self.l_box, u_box=self.u_box, update_preconditioner=False)
-        qp.solve()
-        self.last_status = qp.results.info.status
-        self.last_iterations = int(qp.results.info.iter)
-        if self.last_status != SOLVED:
-            # ProxSuite's infeasibility detection can misfire from a warm start near active
-            # constraints: retry once from scratch (new preconditioner, no initial guess).
-            qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.EQUALITY_CONSTRAINED_INITIAL_GUESS
-            qp.init(self.H, self.g, self.A, self.b, self.C, self.l, self.u, self.l_box, self.u_box)
-            qp.solve()
-            qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
-            self.last_status = qp.results.info.status
-            self.last_iterations += int(qp.results.info.iter)
-            self.cold_restarts += 1
+        d = self.dense
+        d.solve()
         self.relaxed = False
-        if self.last_status != SOLVED:
+        iterations = d.iterations
+        if d.status != SOLVED:
             # genuinely infeasible with the hard wrench-rate limits (e.g. a foot unloading while
             # the posture is saturated): degrade gracefully rather than freeze — widen the rate
             # box by RATE_RELAXATION for this tick only, and say so (StepReport.status)
@@ -287,18 +269,13 @@ class RetargetingQP:
             lb, ub = self.l_box.copy(), self.u_box.copy()
             lb[nv:] *= RATE_RELAXATION
             ub[nv:] *= RATE_RELAXATION
-            qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.EQUALITY_CONSTRAINED_INITIAL_GUESS
-            qp.init(self.H, self.g, self.A, self.b, self.C, self.l, self.u, lb, ub)
-            qp.solve()
-            qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
-            self.last_status = qp.results.info.status
-            self.last_iterations += int(qp.results.info.iter)
-            self.relaxed = self.last_status == SOLVED
+            self.relaxed = d.solve_cold(lb, ub)
+            iterations += d.iterations
             self.relaxations += int(self.relaxed)
-        x = qp.results.x
-        if self.last_status != SOLVED or not np.isfinite(x).all():
-            raise SolverError(f"retargeting QP: {self.last_status.name} after {self.last_iterations} iterations")
-        return x.copy()
+        self.last_status, self.last_iterations = d.status, iterations
+        if not d.result_ok():
+            raise SolverError(f"retargeting QP: {d.status.name} after {iterations} iterations")
+        return d.x.copy()
 
     def predicted_torques(self, x: np.ndarray) -> np.ndarray:
         """``τ⁺ = F_j + dt A_j x`` for the last built problem (N·m)."""

@@ -19,14 +19,12 @@ from __future__ import annotations
 
 import numpy as np
 import pinocchio as pin
-import proxsuite
 
+from controller.dense_qp import DenseQP
 from controller.equilibrium import EquilibriumModel
 from controller.errors import SolverError
 from controller.geometry import rotation_error
 from controller.robot import Robot
-
-SOLVED = proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
 
 
 class SeikoController:
@@ -48,13 +46,9 @@ class SeikoController:
         self.n_in = 2 * n
         self.wrench_weight = np.concatenate([np.full(e.size, c.for_kind(e.kind).wrench_weight)
                                              for e in self.effectors])
-        self.H = np.zeros((self.nx, self.nx))
-        self.g = np.zeros(self.nx)
-        self.A = np.zeros((self.n_eq, self.nx))
-        self.b = np.zeros(self.n_eq)
-        self.C = np.zeros((self.n_in, self.nx))
-        self.l = np.zeros(self.n_in)
-        self.u = np.zeros(self.n_in)
+        self.dense = DenseQP(self.nx, self.n_eq, self.n_in, box=False, eps_abs=eps_abs)
+        d = self.dense
+        self.H, self.g, self.A, self.b, self.C, self.l, self.u = d.H, d.g, d.A, d.b, d.C, d.l, d.u
         # step() buffers: A_j, the stacked cost rows S (n command rows + at most 6 per effector), w·S, z
         self.A_j = np.zeros((n, self.nx))
         self._S = np.zeros((n + 6 * len(self.effectors), self.nx))
@@ -70,12 +64,7 @@ class SeikoController:
         self._A_j_diag = self.A_j.reshape(-1)[6::self.nx + 1][:n]
         self._C_diag = self.C.reshape(-1)[n * self.nx + 6::self.nx + 1][:n]
         self._layout_key = None
-        self.qp = proxsuite.proxqp.dense.QP(self.nx, self.n_eq, self.n_in, False)
-        self.qp.settings.eps_abs = eps_abs
-        self.qp.settings.eps_rel = 0.0
-        self.qp.settings.max_iter = 1000
-        self.qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
-        self.initialised = False
+        self.qp = d.qp      # the ProxSuite object (settings, results)
         # state
         self.q = robot.q_default.copy()
         self.wrenches = np.zeros(m)
@@ -103,7 +92,7 @@ class SeikoController:
         self.frozen = {}
         self._freeze_all()
         self.command = q_desired[7:].copy()
-        self.initialised = False
+        self.dense.initialised = False      # cold start at the next step
         for _ in range(self.robot.control.init_iterations):
             self.init(q_desired)
 
@@ -323,28 +312,14 @@ class SeikoController:
         np.subtract(torque_bound, tau, out=u_t)
         u_t -= G_j
         np.minimum(l_t, u_t, out=l_t)
-        qp = self.qp
-        if not self.initialised:
-            qp.init(H, g, A, b, C, l, u)
-            self.initialised = True
-        else:
-            qp.update(H=H, g=g, A=A, b=b, C=C, l=l, u=u, update_preconditioner=False)
-        qp.solve()
-        info = qp.results.info
-        status = info.status
-        self.last_iterations = int(info.iter)
-        if status != SOLVED:     # a warm start can misreport infeasibility: retry once cold
-            qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.EQUALITY_CONSTRAINED_INITIAL_GUESS
-            qp.init(H, g, A, b, C, l, u)
-            qp.solve()
-            qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
-            status = qp.results.info.status
-            self.last_iterations += int(qp.results.info.iter)
-        x = qp.results.x
-        if status != SOLVED or not np.isfinite(x).all():
-            self.initialised = False
-            self.last_status = status.name
-            raise SolverError(f"controller QP: {status.name} after {self.last_iterations} iterations")
+        dq = self.dense
+        dq.solve()                       # warm; once cold if that fails
+        self.last_iterations = dq.iterations
+        x = dq.x
+        if not dq.result_ok():
+            dq.initialised = False
+            self.last_status = dq.status.name
+            raise SolverError(f"controller QP: {dq.status.name} after {self.last_iterations} iterations")
         self.last_status = "solved"
         v, lam_dot = x[:nv], x[nv:].copy()
         lam_dot[self._free_components] = 0.0

@@ -1,0 +1,101 @@
+"""One warm-started ProxSuite dense QP with preallocated problem data.
+
+Shared by the SEIKO Retargeting (:mod:`controller.retargeting`) and the SEIKO Controller
+(:mod:`controller.seiko_controller`): both build ``min ½xᵀHx + gᵀx  s.t.  Ax = b,  l ≤ Cx ≤ u``
+(and, for the retargeting, the box ``l_box ≤ x ≤ u_box``) in place every tick, then solve it from the
+previous solution. ProxSuite's infeasibility detection can misfire from a warm start near active
+constraints, so a failed warm solve is retried once from scratch (new preconditioner, equality-
+constrained initial guess).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import proxsuite
+
+SOLVED = proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
+WARM = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+COLD = proxsuite.proxqp.InitialGuess.EQUALITY_CONSTRAINED_INITIAL_GUESS
+#: ProxSuite outer / inner iteration caps per solve: its semi-smooth Newton can cycle up to its
+#: default 1500 inner steps per outer step on degenerate active sets (seen at contact switches);
+#: capped, the outer augmented-Lagrangian loop takes over (step_up p99: 1095 → 5 iterations)
+MAX_ITER, MAX_ITER_IN = 1000, 200
+
+
+class DenseQP:
+    """Preallocated ``H, g, A, b, C, l, u`` (and ``l_box, u_box`` if ``box``) and one ProxSuite
+    dense QP object, warm-started from the previous result."""
+
+    def __init__(self, nx: int, n_eq: int, n_in: int, box: bool, eps_abs: float):
+        self.H = np.zeros((nx, nx))
+        self.g = np.zeros(nx)
+        self.A = np.zeros((n_eq, nx))
+        self.b = np.zeros(n_eq)
+        self.C = np.zeros((n_in, nx))
+        self.l = np.zeros(n_in)
+        self.u = np.zeros(n_in)
+        self.box = box
+        self.l_box = np.zeros(nx) if box else None
+        self.u_box = np.zeros(nx) if box else None
+        self.qp = proxsuite.proxqp.dense.QP(nx, n_eq, n_in, box)
+        s = self.qp.settings
+        s.eps_abs, s.eps_rel = eps_abs, 0.0
+        s.max_iter, s.max_iter_in = MAX_ITER, MAX_ITER_IN
+        s.initial_guess = WARM
+        #: False forces a cold start (new preconditioner, no initial guess) at the next solve
+        self.initialised = False
+        self.status = SOLVED
+        self.iterations = 0          # of the last solve() / solve_cold(), retries included
+        self.cold_restarts = 0       # warm solves that failed and were retried cold (count)
+
+    @property
+    def x(self) -> np.ndarray:
+        """The last result (a view into ProxSuite's buffer: copy to keep)."""
+        return self.qp.results.x
+
+    def _init(self, l_box: np.ndarray | None, u_box: np.ndarray | None) -> None:
+        if self.box:
+            self.qp.init(self.H, self.g, self.A, self.b, self.C, self.l, self.u, l_box, u_box)
+        else:
+            self.qp.init(self.H, self.g, self.A, self.b, self.C, self.l, self.u)
+
+    def _run(self) -> None:
+        self.qp.solve()
+        info = self.qp.results.info
+        self.status = info.status
+        self.iterations += int(info.iter)
+
+    def solve(self) -> bool:
+        """Solve the problem now in the arrays, warm; once cold if that fails. True if solved."""
+        qp = self.qp
+        self.iterations = 0
+        if not self.initialised:
+            self._init(self.l_box, self.u_box)
+            self.initialised = True
+        elif self.box:
+            qp.update(H=self.H, g=self.g, A=self.A, b=self.b, C=self.C, l=self.l, u=self.u,
+                      l_box=self.l_box, u_box=self.u_box, update_preconditioner=False)
+        else:
+            qp.update(H=self.H, g=self.g, A=self.A, b=self.b, C=self.C, l=self.l, u=self.u,
+                      update_preconditioner=False)
+        self._run()
+        if self.status != SOLVED:
+            self.cold_restarts += 1
+            return self.solve_cold(self.l_box, self.u_box, reset_count=False)
+        return True
+
+    def solve_cold(self, l_box: np.ndarray | None = None, u_box: np.ndarray | None = None,
+                   reset_count: bool = True) -> bool:
+        """Solve from scratch, with other box bounds if given (the next warm solve goes back to
+        the arrays' own). True if solved."""
+        if reset_count:
+            self.iterations = 0
+        self.qp.settings.initial_guess = COLD
+        self._init(l_box, u_box)
+        self._run()
+        self.qp.settings.initial_guess = WARM
+        return self.status == SOLVED
+
+    def result_ok(self) -> bool:
+        """Solved, and the result is finite."""
+        return self.status == SOLVED and bool(np.isfinite(self.qp.results.x).all())
