@@ -238,7 +238,7 @@ def test_negative_event_time_and_duration_are_rejected():
     ({"type": "wall", "position": [0.6, 0, 1], "normal": [0, 0, 0]}, "world[0].normal", "normal must not be zero"),
     ({"type": "wall", "position": [0.6, 0], "normal": [-1, 0, 0]}, "world[0].position[2]", "too few values"),
     ({"type": "wall", "position": [0.6, 0, 1, 2], "normal": [-1, 0, 0]}, "world[0].position", "at most 3 items"),
-    ({"type": "box", "size": [1, -1, 1], "position": [0, 0, 0]}, "world[0].size", "edge length must be"),
+    ({"type": "box", "size": [1, -1, 1], "position": [0, 0, 0]}, "world[0].size[1]", "greater than 0"),
     ({"type": "box", "size": [1, 1, 1], "position": [0, 0, 0], "friction": 0}, "world[0].friction", "greater than 0"),
     ({"type": "table", "position": [0, 0, 0]}, "world[0]", "does not match any of the expected tags"),
     ({"position": [0, 0, 0]}, "world[0]", "missing key 'type'"),
