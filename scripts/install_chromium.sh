@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
-# Install Debian's chromium (for the browser end-to-end test, tests/test_web_e2e.py) if it is missing.
+# Install Debian's chromium (for the browser end-to-end test, tests/test_web_e2e.py) and a colour
+# emoji font (the UI's contact-phase icons) if they are missing.
 # Playwright drives this system browser (executable_path=/usr/bin/chromium); it downloads no browser.
 set -euo pipefail
-if [ -x /usr/bin/chromium ]; then
+if [ -x /usr/bin/chromium ] && [ -e /usr/share/fonts/truetype/noto/NotoColorEmoji.ttf ]; then
     exit 0
 fi
 SUDO=""
@@ -13,6 +14,6 @@ if [ "$(id -u)" != "0" ]; then
 fi
 export DEBIAN_FRONTEND=noninteractive
 $SUDO apt-get update -qq
-$SUDO apt-get install -y -qq chromium
+$SUDO apt-get install -y -qq chromium fonts-noto-color-emoji
 test -x /usr/bin/chromium
 /usr/bin/chromium --version

@@ -18,7 +18,8 @@ import numpy as np
 import pytest
 import zenoh
 
-from web import keys
+from server.bus import make_config
+from server.protocol import Keys
 from web.bus import BusClient, describe_reply
 from web.frames import mat_to_wxyz, wxyz_to_xyzw, xyzw_to_mat, xyzw_to_wxyz
 
@@ -48,8 +49,8 @@ class FakeNodes:
         self.robot = robot
         self.port = free_port()
         self.endpoint = f"tcp/127.0.0.1:{self.port}"
-        self.k = keys.Keys(prefix)
-        conf = keys.session_config(listen=[self.endpoint])
+        self.k = Keys(prefix)
+        conf = make_config(listen=[self.endpoint])
         self.session = zenoh.open(conf)
         self.world = world if world is not None else [
             {"type": "wall", "position": [0.6, 0.35, 1.0], "normal": [-1, 0, 0], "size": [1.0, 1.0]}]
@@ -217,7 +218,7 @@ def test_torque_bars_show_the_most_loaded_joints():
 
 # --- the bus client against the fake nodes ----------------------------------------------------------
 def test_bus_client_reads_streams_liveliness_and_sends_commands(nodes):
-    bus = BusClient(keys.session_config(connect=[nodes.endpoint]), prefix="webtest")
+    bus = BusClient(make_config(connect=[nodes.endpoint]), prefix="webtest")
     try:
         assert wait_for(lambda: {"robot", "control"} <= bus.alive()), bus.alive()
         assert wait_for(lambda: bus.latest("state")[1] is not None)
@@ -238,7 +239,7 @@ def test_bus_client_reads_streams_liveliness_and_sends_commands(nodes):
 
 
 def test_coalesced_commands_keep_only_the_newest(nodes):
-    bus = BusClient(keys.session_config(connect=[nodes.endpoint]), prefix="webtest")
+    bus = BusClient(make_config(connect=[nodes.endpoint]), prefix="webtest")
     real, gate = bus._query_command, threading.Event()
 
     def held(command):                        # the first command waits: the burst piles up behind it
@@ -348,3 +349,44 @@ def test_gizmo_drag_sends_rate_limited_moves_composing_the_rotation(app, nodes):
     cbf(event("start", [0, 0, 0], np.eye(3)))
     cbf(event("end", [0.1, 0, 0], np.eye(3)))
     assert sent == []
+
+
+# --- viser's message buffers, woken from other threads ---------------------------------------------
+def test_loop_event_set_from_other_threads_always_wakes_the_loop():
+    import asyncio
+
+    from web.viser_events import LoopEvent
+    loop = asyncio.new_event_loop()
+    event, done = LoopEvent(loop), threading.Event()
+
+    async def consumer():                   # viser's window generator: wait, clear, repeat
+        woken = 0
+        while not done.is_set():
+            await asyncio.wait_for(event.wait(), 10.0)
+            event.clear()
+            woken += 1
+        return woken
+
+    def producer():                         # the UI loop, pushing messages
+        for _ in range(3000):
+            event.set()
+    try:
+        task = loop.create_task(consumer())
+        threads = [threading.Thread(target=producer) for _ in range(2)]
+        runner = threading.Thread(target=loop.run_until_complete, args=(task,))
+        runner.start()
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        done.set()
+        event.set()
+        runner.join(timeout=15)
+        assert not runner.is_alive() and task.result() >= 1
+    finally:
+        loop.close()
+
+
+def test_the_app_guards_viser_buffers(app):
+    from web.viser_events import LoopEvent
+    assert isinstance(app.server._websock_server._broadcast_buffer.message_event, LoopEvent)

@@ -3,7 +3,7 @@
 One test, in order (each step reads the bus with its own Zenoh session to check the effect):
 
 1. the page loads and renders the robot (the screenshot is not blank: pixel standard deviation
-   > 12 and > 500 distinct colours; saved under ``test-artifacts/``);
+   > 12 and > 500 distinct colours, and settled; saved under ``test-artifacts/``);
 2. a real mouse drag on the left hand's gizmo (its world +x arrow, located by projecting it with the
    camera given in the URL) moves the target and the retargeted hand forward (≥ 3 cm and ≥ 2 cm);
 3. the deterministic path, the GUI's target number inputs, brings the hand in front of the wall;
@@ -12,8 +12,14 @@ One test, in order (each step reads the bus with its own Zenoh session to check 
    slider's value, the desired normal force rises above 15 N and the contact becomes enabled (on
    the bus and on the page); a push on the free right hand is refused and the page shows the
    refusal with the field it names (``push.…``);
-6. a second browser sees the same state (the left hand enabled), and takes ``docs/ui.png``;
-7. killing the control node turns the page's connection indicator red.
+6. a second browser sees the same state (the left hand enabled and pushing) and takes the UI's
+   screenshot (not blank; ``test-artifacts/web_e2e_ui.png``, and ``docs/ui.png`` — the README's
+   image — when ``SEIKO_UPDATE_UI_PNG=1``);
+7. killing the control node removes its liveliness token from the bus and turns the page's
+   connection indicator red.
+
+Every wait polls (the bus or the page) against a generous deadline (``DEADLINE``): on a loaded
+2-core machine software WebGL, the simulation and the browser share the CPU.
 
 Chromium comes from ``scripts/install_chromium.sh`` (apt); the test skips, saying why, only if it
 cannot be installed or Playwright is not installed.
@@ -44,10 +50,18 @@ CHROME_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", 
                "--disable-background-networking", "--disable-component-update", "--disable-sync"]
 VIEW = {"width": 960, "height": 640}         # the interactive page (software WebGL: small is fast)
 README_VIEW = {"width": 1280, "height": 800}  # the second browser, which takes docs/ui.png
+# the robot from its left, the left hand on the wall, the robot left of the floating panel
+README_CAMERA = ((0.4, 2.1, 1.45), (-0.35, 0.1, 0.8))
+# the README view: these folders collapsed and the panel scrolled to "Contacts", so the left hand's
+# contact and the normal force plots show; notifications hidden (the software-WebGL warning)
+README_COLLAPSE = ("right hand", "Targets", "Control")
+README_STYLE = ".mantine-Notification-root { visibility: hidden !important; }"
 FOV = np.deg2rad(75.0)                        # viser's default vertical field of view
 WALL_X = 0.56                                 # the wall's surface (m), in front of the left hand
+DEADLINE = 60.0                               # s, for any one effect to show on the bus or the page
+UPDATE_UI_PNG = os.environ.get("SEIKO_UPDATE_UI_PNG", "") not in ("", "0")
 
-pytestmark = pytest.mark.timeout(600)
+pytestmark = pytest.mark.timeout(900)   # a loaded 2-core machine: ~5 min idle, much more under load
 
 SCENARIO = f"""\
 name: web_e2e
@@ -84,7 +98,7 @@ def poll(pred, timeout: float, period: float = 0.2) -> bool:
     return bool(pred())
 
 
-def attempt(action, check, what: str, tries: int = 3, timeout: float = 25.0) -> None:
+def attempt(action, check, what: str, tries: int = 3, timeout: float = DEADLINE) -> None:
     """Do a GUI action until its effect shows on the bus. On a loaded machine the control node
     can refuse a command while the robot's sensor frames are late (``robot_link`` lost; the page
     shows that refusal), so an action is retried up to ``tries`` times."""
@@ -166,33 +180,64 @@ class Live:
                 return m.group(1)
         return None
 
+    NODES = ("robot", "control", "recorder", "api", "web")
+
     def stop(self) -> None:
+        """SIGTERM ``seiko run`` (it stops its nodes); after 30 s SIGKILL it and whichever of its
+        nodes (each in its own session) still runs with this test's prefix."""
         if self.proc.poll() is None:
             self.proc.send_signal(signal.SIGTERM)
             try:
-                self.proc.wait(timeout=20)
+                self.proc.wait(timeout=30)
+                return
             except subprocess.TimeoutExpired:
                 os.killpg(self.proc.pid, signal.SIGKILL)
-                self.proc.wait(timeout=5)
+                self.proc.wait(timeout=10)
+        for node in self.NODES:
+            pid = self.pid_of(node)
+            try:
+                cmdline = Path(f"/proc/{pid}/cmdline").read_bytes() if pid else b""
+            except OSError:
+                continue                               # already gone
+            if self.prefix.encode() in cmdline:        # not a recycled pid
+                os.kill(pid, signal.SIGKILL)
 
 
 class BusReader:
-    """The test's own Zenoh client of the hub: the latest ``P/control/state``."""
+    """The test's own Zenoh client of the hub: the latest ``P/control/state`` and the nodes whose
+    liveliness token ``P/alive/<node>`` is present."""
 
     def __init__(self, prefix: str, port: int):
         import zenoh
 
-        from web import keys
-        self.keys = keys.Keys(prefix)
-        self.session = zenoh.open(keys.session_config(connect=[f"tcp/127.0.0.1:{port}"]))
+        from server.bus import make_config
+        from server.protocol import Keys
+        self.keys = Keys(prefix)
+        self.session = zenoh.open(make_config(connect=[f"tcp/127.0.0.1:{port}"]))
         self._lock = threading.Lock()
         self._state: dict | None = None
-        self._sub = self.session.declare_subscriber(self.keys.control_state, self._cb)
+        self._alive: set[str] = set()
+        self._subs = [self.session.declare_subscriber(self.keys.control_state, self._cb),
+                      self.session.liveliness().declare_subscriber(self.keys.alive_all, self._alive_cb,
+                                                                   history=True)]
 
     def _cb(self, sample) -> None:
         data = sample.payload.to_bytes()
         with self._lock:
             self._state = data
+
+    def _alive_cb(self, sample) -> None:
+        import zenoh
+        node = self.keys.node_of(sample.key_expr)
+        with self._lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self._alive.add(node)
+            else:
+                self._alive.discard(node)
+
+    def alive(self) -> set[str]:
+        with self._lock:
+            return set(self._alive)
 
     def state(self) -> dict | None:
         with self._lock:
@@ -206,7 +251,8 @@ class BusReader:
         return ((self.state() or {}).get("effectors") or {}).get(name) or {}
 
     def close(self) -> None:
-        self._sub.undeclare()
+        for sub in self._subs:
+            sub.undeclare()
         self.session.close()
 
 
@@ -225,11 +271,14 @@ def screen_point(X, cam_pos, look_at, view=VIEW) -> tuple[float, float]:
     return w / 2 + (d @ r) / (z * t * w / h) * w / 2, h / 2 - (d @ u) / (z * t) * h / 2
 
 
-def image_stats(path: Path) -> tuple[float, int]:
+def load_rgb(path: Path) -> np.ndarray:
     from PIL import Image
-    img = np.asarray(Image.open(path).convert("RGB"), dtype=np.int32)
-    colours = len(np.unique(img.reshape(-1, 3) @ np.array([65536, 256, 1])))
-    return float(img.std()), colours
+    return np.asarray(Image.open(path).convert("RGB"), dtype=np.int32)
+
+
+def image_stats(img: np.ndarray) -> tuple[float, int]:
+    """Pixel standard deviation and number of distinct colours of an RGB image."""
+    return float(img.std()), len(np.unique(img.reshape(-1, 3) @ np.array([65536, 256, 1])))
 
 
 def label_row(page, text: str):
@@ -251,17 +300,53 @@ def open_page(browser, url: str, camera: tuple | None = None, view=VIEW):
         pos, look = camera
         url += ("?initialCameraPosition=" + ",".join(f"{x:.4f}" for x in pos)
                 + "&initialCameraLookAt=" + ",".join(f"{x:.4f}" for x in look))
-    page.goto(url, timeout=90_000)
-    page.locator('[data-node="control"][data-state="up"]').wait_for(timeout=90_000)
+    page.goto(url)                  # the context's default timeout (2 min)
+    page.locator('[data-node="control"][data-state="up"]').wait_for()
     return page
 
 
 def close_notifications(page) -> None:
+    """Close the open notifications (viser's "software WebGL" warning, command replies)."""
     for button in page.locator(".mantine-Notification-closeButton").all():
         try:
-            button.click(timeout=2000)
+            button.click(timeout=5000)
         except Exception:   # noqa: BLE001 - it closed by itself
             pass
+
+
+def wait_rendered(page, path: Path, what: str, style: str | None = None) -> tuple[float, int]:
+    """Screenshot ``page`` to ``path`` until it is not blank — pixel standard deviation > 12 and more
+    than 500 distinct colours — and settled: the same as the previous screenshot within 3 grey
+    levels on average (the scene fades in, washed out, while it loads)."""
+    shots: list[np.ndarray] = []
+
+    def rendered():
+        page.screenshot(path=path, timeout=120_000, style=style)
+        shots.append(load_rgb(path))
+        std, colours = image_stats(shots[-1])
+        settled = len(shots) > 1 and shots[-2].shape == shots[-1].shape \
+            and float(np.abs(shots[-1] - shots[-2]).mean()) < 3.0
+        return std > 12 and colours > 500 and settled
+    wait_for(rendered, 2 * DEADLINE, period=1.0, what=what)
+    std, colours = image_stats(shots[-1])
+    log(f"{path.name}: std {std:.1f}, {colours} colours ({len(shots)} screenshots)")
+    return std, colours
+
+
+def arrange_readme_view(page) -> None:
+    """Collapse ``README_COLLAPSE`` and scroll the panel to "Contacts" (folders open or close per
+    browser). Cosmetic: what fails is only logged. The clicks are dispatched to the folder labels
+    (no actionability wait: the panel re-lays out five times a second)."""
+    for name in README_COLLAPSE:
+        try:
+            page.get_by_text(name, exact=True).first.dispatch_event("click", timeout=30_000)
+        except Exception as exc:   # noqa: BLE001 - the screenshot is still taken
+            log(f"README view: could not collapse {name!r} ({type(exc).__name__})")
+    try:
+        page.get_by_text("Contacts", exact=True).first.evaluate("e => e.scrollIntoView({block: 'start'})",
+                                                               timeout=30_000)
+    except Exception as exc:   # noqa: BLE001
+        log(f"README view: could not scroll to Contacts ({type(exc).__name__})")
 
 
 def test_browser_teleoperation_end_to_end(chromium, tmp_path):
@@ -270,8 +355,11 @@ def test_browser_teleoperation_end_to_end(chromium, tmp_path):
     global T0
     T0 = time.monotonic()
     ARTIFACTS.mkdir(exist_ok=True)
+    for stale in [*ARTIFACTS.glob("web_e2e_drag_missed_*.png"), ARTIFACTS / "web_e2e_failure.png"]:
+        stale.unlink(missing_ok=True)          # a previous run's
     live = Live(tmp_path)
     bus = None
+    page = None
     try:
         wait_for(lambda: live.url or live.proc.poll() is not None, 120, what="the web URL of seiko run")
         assert live.proc.poll() is None, live.output()
@@ -292,29 +380,29 @@ def test_browser_teleoperation_end_to_end(chromium, tmp_path):
                 # 1. the page renders the robot
                 page = open_page(browser, live.url, (cam_pos, look_at))
                 close_notifications(page)
-                shot = ARTIFACTS / "web_e2e_loaded.png"
-                stats = []
+                wait_rendered(page, ARTIFACTS / "web_e2e_loaded.png", "a rendered robot")
 
-                def rendered():        # the first frames can be washed out while the scene loads
-                    page.screenshot(path=shot, timeout=120_000)
-                    stats.append(image_stats(shot))
-                    return stats[-1][0] > 12 and stats[-1][1] > 500
-                wait_for(rendered, 120, period=2.0, what="a rendered robot")
-                log(f"screenshot std {stats[-1][0]:.1f}, {stats[-1][1]} colours ({len(stats)} tries)")
+                # 2. a real drag on the gizmo's world +x arrow (from wherever the target is now),
+                # grabbed a little further along the arrow on a retry
+                drags = iter(enumerate((0.12, 0.10, 0.14)))
 
-                # 2. a real drag on the gizmo's world +x arrow (from wherever the target is now)
                 def drag():
+                    i, along = next(drags)
+                    if i:
+                        page.screenshot(path=ARTIFACTS / f"web_e2e_drag_missed_{i}.png", timeout=120_000)
+                        log(f"drag {i} not seen; last reply: {page.get_by_test_id('last-reply').inner_text()!r}")
+                    close_notifications(page)
                     p = np.asarray(bus.effector("left_hand")["target"])
-                    grab = screen_point(p + [0.12, 0, 0], cam_pos, look_at)
-                    drop = screen_point(p + [0.22, 0, 0], cam_pos, look_at)
-                    page.mouse.move(*grab)
+                    grab = screen_point(p + [along, 0, 0], cam_pos, look_at)
+                    drop = screen_point(p + [along + 0.10, 0, 0], cam_pos, look_at)
+                    page.mouse.move(*grab, steps=3)          # hover the arrow first
                     page.mouse.down()
                     for s in np.linspace(0, 1, 6)[1:]:
                         page.mouse.move(grab[0] + s * (drop[0] - grab[0]), grab[1] + s * (drop[1] - grab[1]))
                     page.mouse.up()
                 attempt(drag, lambda: bus.effector("left_hand")["target"][0] > hand0[0] + 0.03,
                         "the dragged target on the bus")
-                wait_for(lambda: bus.effector("left_hand")["desired"][0] > desired0[0] + 0.02, 30,
+                wait_for(lambda: bus.effector("left_hand")["desired"][0] > desired0[0] + 0.02, DEADLINE,
                          what="the retargeted hand following the dragged target")
                 page.screenshot(path=ARTIFACTS / "web_e2e_dragged.png", timeout=120_000)
 
@@ -323,7 +411,7 @@ def test_browser_teleoperation_end_to_end(chromium, tmp_path):
                 set_vector(page, "Target position (m)", goal)
                 attempt(lambda: page.get_by_role("button", name="Move target").click(),
                         lambda: np.linalg.norm(np.asarray(bus.effector("left_hand")["desired"]) - goal) < 0.02,
-                        "the retargeted hand at the wall", timeout=30)
+                        "the retargeted hand at the wall")
 
                 # 4. enable the left hand's contact from the GUI
                 set_vector(page, "left hand normal", [-1, 0, 0])
@@ -342,16 +430,16 @@ def test_browser_teleoperation_end_to_end(chromium, tmp_path):
                     box = row.locator(".mantine-Slider-root").bounding_box()
                     frac = (40 + 5 * next(tries)) / 150     # a different value on a retry
                     page.mouse.click(box["x"] + box["width"] * frac, box["y"] + box["height"] / 2)
-                    wait_for(lambda: float(value_box.input_value() or 0) > 5, 30, what="the slider's value")
+                    wait_for(lambda: float(value_box.input_value() or 0) > 5, DEADLINE, what="the slider's value")
 
                 def pushing():
                     value = float(value_box.input_value() or 0)
                     return value > 5 and bus.contact("left_hand").get("push_force") == pytest.approx(value, abs=0.5)
                 attempt(click_slider, pushing, "push_force on the bus = the slider's value")
                 log(f"slider {value_box.input_value()} N, bus push_force {bus.contact('left_hand')['push_force']} N")
-                wait_for(lambda: (bus.contact("left_hand").get("force_desired") or [0, 0, 0])[2] > 15.0, 30,
+                wait_for(lambda: (bus.contact("left_hand").get("force_desired") or [0, 0, 0])[2] > 15.0, DEADLINE,
                          what="the desired normal force rising above 15 N")
-                wait_for(lambda: bus.contact("left_hand").get("phase") == "enabled", 30,
+                wait_for(lambda: bus.contact("left_hand").get("phase") == "enabled", DEADLINE,
                          what="left_hand enabled on the bus")
                 page.locator('[data-effector="left_hand"][data-phase="enabled"]').wait_for()
                 page.locator('[data-testid="last-reply"][data-ok="true"]').wait_for()
@@ -368,23 +456,38 @@ def test_browser_teleoperation_end_to_end(chromium, tmp_path):
                 log(f"shown: {refused.inner_text()!r} (data-field {refused.get_attribute('data-field')!r})")
                 page.screenshot(path=ARTIFACTS / "web_e2e_pushing.png", timeout=120_000)
 
-                # 6. a second browser sees the same state; it takes the README screenshot
-                other = open_page(browser, live.url, view=README_VIEW)
-                other.locator('[data-effector="left_hand"][data-phase="enabled"]').wait_for(timeout=60_000)
-                other.wait_for_timeout(3000)
-                close_notifications(other)
-                other.screenshot(path=ROOT / "docs" / "ui.png", timeout=120_000)
-                shutil.copy(ROOT / "docs" / "ui.png", ARTIFACTS / "web_e2e_second_browser.png")
+                # 6. a second browser sees the same state (the left hand enabled, pushing) and takes
+                # the UI's screenshot: the robot, its ghost, the force arrows, the panels and plots
+                other = open_page(browser, live.url, README_CAMERA, view=README_VIEW)
+                other.locator('[data-effector="left_hand"][data-phase="enabled"]').wait_for()
+                assert bus.contact("left_hand").get("phase") == "enabled"
+                assert (bus.contact("left_hand").get("force_desired") or [0, 0, 0])[2] > 15.0
+                arrange_readme_view(other)
+                shot = ARTIFACTS / "web_e2e_ui.png"
+                wait_rendered(other, shot, "the second browser's rendered UI", style=README_STYLE)
+                if UPDATE_UI_PNG:
+                    shutil.copy(shot, ROOT / "docs" / "ui.png")
+                    log("copied to docs/ui.png")
                 other.close()
 
-                # 7. kill the control node: the indicator turns red
+                # 7. kill the control node: its token leaves the bus and the indicator turns red
                 pid = live.pid_of("control")
                 assert pid is not None, live.output()
+                assert "control" in bus.alive(), bus.alive()
                 os.kill(pid, signal.SIGKILL)
-                page.locator('[data-node="control"][data-state="down"]').wait_for(timeout=20_000)
+                wait_for(lambda: "control" not in bus.alive(), DEADLINE, what="P/alive/control gone from the bus")
+                page.locator('[data-node="control"][data-state="down"]').wait_for()
                 colour = page.locator('[data-node="control"]').evaluate("e => getComputedStyle(e).color")
                 assert colour == "rgb(214, 40, 40)", colour
+                log("the connection indicator is red")
                 page.screenshot(path=ARTIFACTS / "web_e2e_control_killed.png", timeout=120_000)
+            except BaseException:
+                if page is not None:
+                    try:
+                        page.screenshot(path=ARTIFACTS / "web_e2e_failure.png", timeout=30_000)
+                    except Exception:   # noqa: BLE001 - the page itself may be what failed
+                        pass
+                raise
             finally:
                 browser.close()
     except BaseException:

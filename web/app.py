@@ -26,7 +26,8 @@ import sys  # noqa: E402
 import threading  # noqa: E402
 import time  # noqa: E402
 
-from web import keys  # noqa: E402
+from server.bus import make_config  # noqa: E402
+from server.protocol import DEFAULT_PREFIX  # noqa: E402
 
 log = logging.getLogger("web")
 PLOT_HZ = 4.0
@@ -44,7 +45,7 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="Zenoh endpoint of the hub (default tcp/127.0.0.1:7448; repeatable)")
     p.add_argument("--listen", metavar="ENDPOINT", action="append", default=[],
                    help="be a peer listening on ENDPOINT instead of a client of the hub")
-    p.add_argument("--prefix", default=keys.DEFAULT_PREFIX, help="key prefix P (default seiko)")
+    p.add_argument("--prefix", default=DEFAULT_PREFIX, help="key prefix P (default seiko)")
     p.add_argument("--robot", default="talos", help="robot config (for the meshes and effectors; default talos)")
     p.add_argument("--rate", type=float, default=float(os.environ.get("SEIKO_WEB_RATE", 25.0)),
                    help="3D scene updates per second (default 25, or env SEIKO_WEB_RATE)")
@@ -98,6 +99,7 @@ class WebApp:
 
         from controller.robot import load_robot
         from server.scenario import list_scenarios
+        from web import viser_events
         from web.bus import BusClient
         from web.panels import ContactPanel, ControlPanel, TargetPanel
         from web.plots import PlotsPanel
@@ -106,8 +108,9 @@ class WebApp:
 
         self.args = args
         self.robot = load_robot(args.robot)
-        conf = keys.session_config(args.zenoh_config, args.connect or None, args.listen or None)
+        conf = make_config(config_file=args.zenoh_config, connect=args.connect or None, listen=args.listen or None)
         self.bus = BusClient(conf, prefix=args.prefix)
+        viser_events.install()           # before the server creates its message buffers
         self.server = viser.ViserServer(host=args.host, port=args.port, label="SEIKO Teleop",
                                         verbose=not args.quiet)
         self.server.gui.configure_theme(control_width="large", show_logo=False, show_share_button=False)

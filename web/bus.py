@@ -20,10 +20,10 @@ from dataclasses import dataclass
 
 import zenoh
 
-from web import keys
+from server.bus import init_log
+from server.protocol import DEFAULT_PREFIX, Keys
 
 log = logging.getLogger(__name__)
-_LOG_INIT = False
 
 
 @dataclass
@@ -64,10 +64,7 @@ def describe_reply(command: dict, raw: dict | None, error: str | None = None) ->
 
 def _open(config: zenoh.Config, timeout: float) -> zenoh.Session:
     """``zenoh.open`` retried for ``timeout`` s: the hub may start after the UI."""
-    global _LOG_INIT
-    if not _LOG_INIT:
-        zenoh.init_log_from_env_or("error")
-        _LOG_INIT = True
+    init_log()
     deadline = time.monotonic() + timeout
     while True:
         try:
@@ -81,9 +78,9 @@ def _open(config: zenoh.Config, timeout: float) -> zenoh.Session:
 class BusClient:
     """Subscribes to the robot and control streams and sends teleop commands (one session)."""
 
-    def __init__(self, config: zenoh.Config, prefix: str = keys.DEFAULT_PREFIX, command_timeout: float = 3.0,
+    def __init__(self, config: zenoh.Config, prefix: str = DEFAULT_PREFIX, command_timeout: float = 3.0,
                  open_timeout: float = 10.0):
-        self.keys = k = keys.Keys(prefix)
+        self.keys = k = Keys(prefix)
         self.command_timeout = command_timeout
         self._lock = threading.Lock()
         self._slots: dict[str, Slot] = {k: Slot() for k in ("truth", "state", "status")}
