@@ -195,7 +195,7 @@ class Scenario(_Model):
         """The file this scenario was loaded from, if any."""
         return self._source
 
-    def with_controller(self, mode: str) -> "Scenario":
+    def with_controller(self, mode: str) -> Scenario:
         """This scenario run with ``mode``: a scenario that switches controller mid-run (``controller``
         events, e.g. open loop first as in Fig. S1) keeps its start and switches to ``mode``
         instead; one without such events runs ``mode`` throughout."""
