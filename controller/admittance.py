@@ -10,35 +10,24 @@
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pinocchio as pin
 
-from controller.geometry import rotate_world, rotation_error
+from controller.geometry import clamp_norm, norm, rotate_world, rotation_error
 from controller.robot import ContactControlConfig, Robot
-
-
-def _norm(x: np.ndarray) -> float:
-    """Euclidean norm of a small vector (``√(x·x)``, the same value as ``np.linalg.norm`` at a
-    fraction of its call cost)."""
-    return math.sqrt(float(x @ x))
 
 
 def deadband(x: np.ndarray, width: float) -> np.ndarray:
     """Continuous norm deadband ``(‖x‖ − w) x/‖x‖`` (zero inside the band)."""
-    n = _norm(x)
+    n = norm(x)
     return np.zeros_like(x) if n <= width else x * ((n - width) / n)
 
 
 def _yield(x: np.ndarray, width: float, gain: float, radius: float, out: np.ndarray) -> None:
     """``out ← clamp_norm(gain · deadband(x, width), radius)``; ``out`` is left at zero inside the band."""
-    n = _norm(x)
-    if n <= width:
-        return
-    v = gain * (x * ((n - width) / n))
-    nv = _norm(v)
-    out[:] = v if nv <= radius or nv == 0.0 else v * (radius / nv)
+    n = norm(x)
+    if n > width:
+        out[:] = clamp_norm(gain * (x * ((n - width) / n)), radius)
 
 
 def free_effector_twist(cfg: ContactControlConfig, force_world: np.ndarray,

@@ -6,13 +6,21 @@ angular rows of LOCAL_WORLD_ALIGNED Jacobians. Quaternions are ``[x, y, z, w]``.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pinocchio as pin
 
 
+def norm(x: np.ndarray) -> float:
+    """Euclidean norm of a small vector (``√(x·x)``: the value of ``np.linalg.norm`` at a fraction
+    of its call cost, which matters in the 2 ms tick)."""
+    return math.sqrt(float(x @ x))
+
+
 def clamp_norm(v: np.ndarray, radius: float) -> np.ndarray:
     """``v`` scaled down so that its norm is at most ``radius``."""
-    n = float(np.linalg.norm(v))
+    n = norm(v)
     return v if n <= radius or n == 0.0 else v * (radius / n)
 
 
