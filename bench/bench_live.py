@@ -108,7 +108,7 @@ def latency(bus, n: int) -> dict:
             seen["value"], seen["t"] = value, time.perf_counter()
             cond.notify_all()
     sub = bus.session.declare_subscriber(bus.keys.control_state, on_state)
-    to_state, to_reply, refused = [], [], 0
+    to_state, to_reply, refused, refusals = [], [], 0, []
     try:
         for i in range(n):
             value = 430.0 if i % 2 == 0 else 420.0
@@ -118,6 +118,8 @@ def latency(bus, n: int) -> dict:
             t_reply = time.perf_counter()
             if not (reply and reply.get("ok")):
                 refused += 1
+                if len(refusals) < 5:
+                    refusals.append(reply if reply is not None else f"no reply within 5 s (after {t_reply - t0:.3f} s)")
                 time.sleep(0.1)
                 continue
             with cond:
@@ -131,7 +133,7 @@ def latency(bus, n: int) -> dict:
         sub.undeclare()
     s, r = np.array(to_state) * 1e3, np.array(to_reply) * 1e3
     s = s[np.isfinite(s)]
-    return {"commands": n, "refused_or_unanswered": refused, "state_ms_median": float(np.median(s)),
+    return {"commands": n, "refused_or_unanswered": refused, "refusals": refusals, "state_ms_median": float(np.median(s)),
             "state_ms_p95": float(np.percentile(s, 95)), "state_ms_max": float(s.max()),
             "reply_ms_median": float(np.median(r)), "reply_ms_p95": float(np.percentile(r, 95))}
 

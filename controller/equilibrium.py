@@ -47,13 +47,14 @@ class EquilibriumModel:
         self.frames = [self.model.frames[f] for f in self.frame_ids]
         self.residual = np.zeros(nv)
         self.d_residual_dq = np.zeros((nv, nv))
-        self.d_residual_dlambda = np.zeros((nv, m))
+        #: ∂F/∂λ (nv, m): a transposed view of a row-major (m, nv) buffer written one effector at a time
+        self._dF_dlambda_T = np.zeros((m, nv))
+        self.d_residual_dlambda = self._dF_dlambda_T.T
         self.gravity = np.zeros(nv)
-        #: per effector: world placement, LWA Jacobian (6×nv, [linear; angular]), LOCAL Jacobian.
+        #: per effector: world placement and LWA Jacobian (6×nv, [linear; angular]).
         #: The placements are references into ``data`` (overwritten by each update; copy to keep one).
         self.placements: dict[str, pin.SE3] = {e.name: self.data.oMf[f] for e, f in zip(self.effectors, self.frame_ids)}
         self.jacobians_world: dict[str, np.ndarray] = {}
-        self.jacobians_local: dict[str, np.ndarray] = {}
         # External forces on the joints (parent-joint frames), passed to Pinocchio as one persistent
         # StdVec_Force (a Python list is converted on every call). Only the effectors' parent joints
         # are ever non-zero; they are written through writable views ``[f; τ]`` of their entries.
@@ -68,6 +69,10 @@ class EquilibriumModel:
                         for e, fid, frame in zip(self.effectors, self.frame_ids, self.frames)]
         self._joint_forces = list(joint_force.values())
         self._rot_term = np.zeros((nv, nv))
+        self._skew = np.zeros((3, 3))
+        n_point = sum(e.kind != "plane" for e in self.effectors)
+        self._rot_forces: list = [None] * n_point        # world forces φ of the active point contacts
+        self._rot_jacobians: list = [None] * n_point     # and their LWA Jacobians
 
     def update(self, q: np.ndarray, wrenches: np.ndarray, contact_rotations: dict[str, np.ndarray],
                active: np.ndarray | None = None, derivatives: bool = True) -> None:
@@ -82,34 +87,37 @@ class EquilibriumModel:
         pin.updateFramePlacements(model, data)
         for f in self._joint_forces:
             f.fill(0.0)
-        rot_terms = []
-        dF_dlam = self.d_residual_dlambda
+        dF_dlam_T = self._dF_dlambda_T                                         # (m, nv) = ∂F/∂λᵀ
+        jacobians, n_rot = self.jacobians_world, 0
         for i, (name, fid, plane, sl, X, joint_force, placement) in enumerate(self._layout):
-            J_world = pin.getFrameJacobian(model, data, fid, LWA)
-            self.jacobians_world[name] = J_world
+            J_world = jacobians[name] = pin.getFrameJacobian(model, data, fid, LWA)
+            on = active is None or active[i]
             if plane:
-                J_local = pin.getFrameJacobian(model, data, fid, LOCAL)
-                self.jacobians_local[name] = J_local
-                np.negative(J_local.T, out=dF_dlam[:, sl])                    # −J_localᵀ
-            else:
-                C = contact_rotations[name]
-                np.matmul(J_world[:3].T, -C, out=dF_dlam[:, sl])              # −J_linᵀ C
-            if active is not None and not active[i]:
+                np.negative(pin.getFrameJacobian(model, data, fid, LOCAL), out=dF_dlam_T[sl])   # −J_local
+                if on:
+                    joint_force += X @ wrenches[sl]                           # wrench [f; τ] in the frame
                 continue
-            if plane:
-                joint_force += X @ wrenches[sl]                               # wrench [f; τ] in the frame
-            else:
-                phi = C @ wrenches[sl]                                        # world force
+            C_T = contact_rotations[name].T
+            np.matmul(C_T, J_world[:3], out=dF_dlam_T[sl])
+            np.negative(dF_dlam_T[sl], out=dF_dlam_T[sl])                     # −Cᵀ J_lin
+            if on:
+                phi = wrenches[sl] @ C_T                                      # world force C λ
                 if phi.any():
-                    joint_force += X[:, :3] @ (placement.rotation.T @ phi)    # force [Rᵀφ; 0] in the frame
-                    rot_terms.append((J_world, phi))
+                    joint_force += X[:, :3] @ (phi @ placement.rotation)      # force [Rᵀφ; 0] in the frame
+                    self._rot_forces[n_rot] = phi
+                    self._rot_jacobians[n_rot] = J_world
+                    n_rot += 1
         if derivatives:
-            self.d_residual_dq[:] = pin.computeStaticTorqueDerivatives(model, data, q, self._fext)
+            dF_dq = self.d_residual_dq
+            dF_dq[:] = pin.computeStaticTorqueDerivatives(model, data, q, self._fext)
             self.residual[:] = data.tau       # the derivative pass also evaluates g − Σ Jᵀf
-            # point forces are fixed in the world, not in the moving frame: add ∂(R)/∂q part
-            for J_world, phi in rot_terms:
-                np.matmul(J_world[:3].T @ skew(phi), J_world[3:], out=self._rot_term)
-                self.d_residual_dq -= self._rot_term
+            # point forces are fixed in the world, not in the moving frame: ∂(R)/∂q adds −J_linᵀ [φ]× J_ang
+            for phi, J_world in zip(self._rot_forces[:n_rot], self._rot_jacobians[:n_rot]):
+                S = self._skew
+                S[0, 1], S[0, 2], S[1, 2] = -phi[2], phi[1], -phi[0]
+                S[1, 0], S[2, 0], S[2, 1] = phi[2], -phi[1], phi[0]
+                np.matmul(J_world[:3].T, S @ J_world[3:], out=self._rot_term)
+                dF_dq -= self._rot_term
         else:
             self.residual[:] = pin.computeStaticTorque(model, data, q, self._fext)
 

@@ -7,7 +7,9 @@ Threads (the GIL is shared, so each one stays short):
   lockstep runner, unchanged) and publishes the command frame answering that sensor frame;
 - **publisher**: every 10 ms checks the robot link (no frame for 50 ms → ``robot_link: lost``, no
   command is sent because nothing is ticked, and an event); every 20 ms, and right after an accepted
-  command, publishes ``P/control/state``; flushes ``P/control/events``;
+  command, publishes ``P/control/state`` — the 50 Hz ones built just after a tick has sent its
+  command, in the idle rest of the period (≈ 0.3 ms of JSON work that holds the GIL); flushes
+  ``P/control/events``;
 - **commands**: answers ``P/control/command`` (validate, apply under the lock, reply);
 - **forwarder**: sends scenario disturbances to the robot node without blocking the loop.
 
@@ -111,6 +113,7 @@ class ControlNode:
         self.outbox: queue.Queue = queue.Queue()
         self.events: deque = deque(maxlen=200)
         self.wake = threading.Event()
+        self.ticked = threading.Event()             # set after each tick's command is out
         self.robot_status, self.recorder_status = Latest(), Latest()
         self._phases = {}
         self._new_dispatcher()
@@ -206,6 +209,7 @@ class ControlNode:
         self.ticks += 1
         self.timing.add(tick_ms, (time.perf_counter() - t_in) * 1e3, self.retargeting_ms)
         self._watch(report)
+        self.ticked.set()
 
     def _watch(self, report) -> None:
         failed = not (report.controller_ok and report.retargeting.ok)
@@ -369,9 +373,18 @@ class ControlNode:
                 if woke or now >= next_state:
                     if now >= next_state:                # a fixed 50 Hz grid, extra messages on wake-ups
                         next_state = max(next_state + period, now - period)
+                        if not woke:                     # (those go out at once: they answer a command)
+                            self._after_tick()
                     Bus.put_json(self.pub_state, self.state())
             except zenoh.ZError:
                 return
+
+    def _after_tick(self) -> None:
+        """Wait (≤ 2 periods) for the loop to send its next command: the state is then built and
+        encoded in the idle rest of the period, not while the loop needs the GIL for a tick."""
+        if self.link == "ok":
+            self.ticked.clear()
+            self.ticked.wait(2 * self.robot.dt)
 
     def _forwarder(self, stop: threading.Event) -> None:
         while not stop.is_set():
