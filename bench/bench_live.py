@@ -134,7 +134,8 @@ def latency(bus, n: int) -> dict:
     s, r = np.array(to_state) * 1e3, np.array(to_reply) * 1e3
     s = s[np.isfinite(s)]
     return {"commands": n, "refused_or_unanswered": refused, "refusals": refusals,
-            "state_ms_median": float(np.median(s)), "state_ms_p95": float(np.percentile(s, 95)), "state_ms_max": float(s.max()),
+            "state_ms_median": float(np.median(s)), "state_ms_p95": float(np.percentile(s, 95)),
+            "state_ms_max": float(s.max()),
             "reply_ms_median": float(np.median(r)), "reply_ms_p95": float(np.percentile(r, 95))}
 
 
