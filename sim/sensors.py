@@ -71,13 +71,24 @@ def _skew(p: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -p[2], p[1]], [p[2], 0.0, -p[0]], [-p[1], p[0], 0.0]])
 
 
+def _as_slice(idx: np.ndarray) -> slice | np.ndarray:
+    """``idx`` as a slice when it is a contiguous increasing run (a view, no copy), else itself."""
+    if len(idx) and np.array_equal(idx, np.arange(idx[0], idx[0] + len(idx))):
+        return slice(int(idx[0]), int(idx[0]) + len(idx))
+    return idx
+
+
 class SensorReader:
-    """Reads :class:`SensorReadings` out of ``MjData`` with precomputed addresses and maps."""
+    """Reads :class:`SensorReadings` out of ``MjData`` with precomputed addresses and maps.
+
+    All effector sensors are read with one gather and one block-diagonal matrix product; the
+    per-effector wrenches are views of that product (a new array per reading)."""
 
     def __init__(self, sm: SimModel):
         self.sm = sm
-        self._pos = np.array([sm.sensor_slice(f"jointpos_{j}").start for j in sm.joint_names])
-        self._vel = np.array([sm.sensor_slice(f"jointvel_{j}").start for j in sm.joint_names])
+        self._pos = _as_slice(np.array([sm.sensor_slice(f"jointpos_{j}").start for j in sm.joint_names]))
+        self._vel = _as_slice(np.array([sm.sensor_slice(f"jointvel_{j}").start for j in sm.joint_names]))
+        self._act = _as_slice(np.asarray(sm.actuator_ids))
         self._quat = sm.sensor_slice("imu_quat")
         self._gyro = sm.sensor_slice("imu_gyro")
         #: per effector: (name, sensordata indices, matrix mapping them to the reading)
@@ -96,6 +107,16 @@ class SensorReader:
             else:
                 A = np.eye(3)
             self._eff.append((name, idx, -A))         # minus: parent-on-child -> environment-on-robot
+        # the same maps stacked: reading = A_all @ sensordata[idx_all], effector k in rows spans[k]
+        sizes = [len(idx) for _, idx, _ in self._eff]
+        self._idx_all = np.concatenate([idx for _, idx, _ in self._eff]) if self._eff else np.zeros(0, int)
+        self._A_all = np.zeros((sum(sizes), sum(sizes)))
+        self._spans: list[tuple[str, slice]] = []
+        r = 0
+        for (name, _, A), k in zip(self._eff, sizes):
+            self._A_all[r:r + k, r:r + k] = A
+            self._spans.append((name, slice(r, r + k)))
+            r += k
 
     def wrench(self, sensordata: np.ndarray, name: str) -> np.ndarray:
         for e_name, idx, A in self._eff:
@@ -106,12 +127,13 @@ class SensorReader:
     def read(self, d: mujoco.MjData, time: float) -> SensorReadings:
         sd = d.sensordata
         q = sd[self._quat]
+        w = self._A_all @ sd[self._idx_all]
         return SensorReadings(
             time=time,
-            joint_positions=sd[self._pos],
-            joint_velocities=sd[self._vel],
-            joint_torques=d.actuator_force[self.sm.actuator_ids],
-            wrenches={name: A @ sd[idx] for name, idx, A in self._eff},
+            joint_positions=sd[self._pos].copy(),
+            joint_velocities=sd[self._vel].copy(),
+            joint_torques=d.actuator_force[self._act].copy(),
+            wrenches={name: w[sl] for name, sl in self._spans},
             imu_quaternion=np.array([q[1], q[2], q[3], q[0]]),
             imu_angular_velocity=sd[self._gyro].copy(),
         )

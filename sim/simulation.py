@@ -8,8 +8,9 @@
 - Disturbances: a world-frame wrench on a named link for a duration, through ``xfrc_applied``.
   MuJoCo applies ``xfrc_applied`` at the body's centre of mass; here the force is applied at the
   **link frame origin** (the torque is shifted to the CoM: ``τ_com = τ + (p_origin − p_com) × f``).
-- Falls: a robot link geom other than the feet / hands touches the floor, or the base origin drops
-  below ``fall_height``. The first time is recorded; the simulation goes on.
+- Falls: a robot link geom other than the feet / hands touches the floor (checked once per control
+  period), or the base origin drops below ``fall_height`` (every physics step). The first time is
+  recorded; the simulation goes on.
 - Quaternions: MuJoCo ``[w x y z]`` ↔ project ``[x y z w]``, converted here and in :mod:`sim.sensors`.
 """
 
@@ -48,7 +49,10 @@ class Simulation:
         self.model = self.sim_model.model
         self.data = mujoco.MjData(self.model)
         self._reader = SensorReader(self.sim_model)
-        self._act = self.sim_model.actuator_ids
+        act = self.sim_model.actuator_ids
+        contiguous = len(act) > 0 and np.array_equal(act, np.arange(act[0], act[0] + len(act)))
+        self._act = slice(int(act[0]), int(act[0]) + len(act)) if contiguous else act   # a view when possible
+        self._n = len(self.sim_model.joint_names)
         self._qadr = self.sim_model.qpos_adr
         self._free = self.sim_model.free_qpos
         self._base = self.sim_model.base_body
@@ -62,7 +66,7 @@ class Simulation:
 
     @property
     def n(self) -> int:
-        return len(self.sim_model.joint_names)
+        return self._n
 
     def reset(self, q: np.ndarray | None = None) -> None:
         """Put the robot at configuration ``q`` (Pinocchio layout, nq) at rest, commands = its joints."""
@@ -93,31 +97,32 @@ class Simulation:
     def set_joint_commands(self, theta: np.ndarray) -> None:
         """New servo targets (n,) rad, Pinocchio order; reached linearly over the next control period."""
         theta = np.asarray(theta, float)
-        if theta.shape != (self.n,) or not np.all(np.isfinite(theta)):
-            raise ValueError(f"theta: expected {self.n} finite joint angles, got shape {theta.shape}")
-        self._cmd_from = self.data.ctrl[self._act].copy()
-        self._cmd_to = theta.copy()
+        if theta.shape != (self._n,) or not np.isfinite(theta).all():
+            raise ValueError(f"theta: expected {self._n} finite joint angles, got shape {theta.shape}")
+        np.copyto(self._cmd_from, self.data.ctrl[self._act])
+        np.copyto(self._cmd_to, theta)
         self._ramp_k = 0
 
     def step(self, duration: float | None = None) -> None:
         """Advance by one control period (default) or by ``duration`` s (rounded to physics steps)."""
         steps = self.substeps if duration is None else int(round(duration / self.options.timestep))
         m, d = self.model, self.data
-        for _ in range(steps):
+        last = self.substeps - 1
+        for i in range(steps):
             if self._ramp_k < self.substeps:
                 self._ramp_k += 1
                 a = self._ramp_k / self.substeps
                 d.ctrl[self._act] = self._cmd_from + a * (self._cmd_to - self._cmd_from)
             if self._disturbances or self._xfrc_dirty:
                 self._apply_disturbances()
-            self._sample_time = float(d.time)
+            self._sample_time = d.time
             np.copyto(self._qpos_sample, d.qpos)
             mujoco.mj_step(m, d)
             z = d.xpos[self._base, 2]
             if z < self._min_base_height:
                 self._min_base_height = float(z)
-            if self._fall_time is None:
-                self._check_fall()
+            if self._fall_time is None and (i % self.substeps == last or z < self.options.fall_height):
+                self._check_fall()         # the contacts once per control period
 
     # ------------------------------------------------------------ disturbances
     def resolve_body(self, name: str) -> tuple[int, np.ndarray]:
