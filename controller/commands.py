@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from controller.geometry import clamp_norm, rotate_world, rotation_error
+from controller.geometry import clamp_norm, norm, rotate_world, rotation_error
 from controller.robot import CommandConfig
 
 
@@ -80,15 +80,17 @@ class PoseCommandFilter:
         self.velocity_expires = -math.inf
         self._held = None
 
-    def hold(self, position: np.ndarray, rotation: np.ndarray) -> None:
-        """Track a frozen pose (enabled contact): the filter follows it, keeping goals cleared.
+    def hold(self, pose) -> None:
+        """Track a frozen pose (enabled contact; a ``pin.SE3``): the filter follows it, keeping
+        goals cleared.
 
-        A no-op when the filter already holds exactly this pose and nothing has touched it since.
+        A no-op when the filter already holds this very pose object and nothing has touched the
+        filter since (a frozen pose is replaced by a new object when a contact is made, never
+        modified in place).
         """
-        key = (np.asarray(position, float).tobytes(), np.asarray(rotation, float).tobytes())
-        if key != self._held:
-            self.reset(position, rotation)
-            self._held = key
+        if pose is not self._held:
+            self.reset(pose.translation, pose.rotation)
+            self._held = pose
 
     def set_goal(self, goal: Goal) -> None:
         self.goal = goal
@@ -145,8 +147,7 @@ class PoseCommandFilter:
 
     def _within_clamp(self, desired_p: np.ndarray, desired_R: np.ndarray) -> bool:
         r_lin, r_ang = self.cfg.clamp_radius
-        return bool(np.linalg.norm(self.ref_p - desired_p) <= r_lin
-                    and np.linalg.norm(rotation_error(self.ref_R, desired_R)) <= r_ang)
+        return norm(self.ref_p - desired_p) <= r_lin and norm(rotation_error(self.ref_R, desired_R)) <= r_ang
 
     def _at_rest(self, tol: float = 1e-7) -> bool:
         """Velocities are zero and the filter stages agree with the reference within ``tol``."""

@@ -176,6 +176,7 @@ class ContactSwitcher:
                 s.phase, s.f_min = Phase.DISABLED, 0.0
                 removed.append(name)
             if s.push_target is not None and s.push_force is not None:
-                step = np.clip(s.push_force - s.push_target[2], -push_rate * self.dt, push_rate * self.dt)
-                s.push_target[2] = np.clip(s.push_target[2] + step, fn - push_clamp, fn + push_clamp)
+                max_step = push_rate * self.dt                      # scalars: min/max, not np.clip
+                step = min(max(s.push_force - float(s.push_target[2]), -max_step), max_step)
+                s.push_target[2] = min(max(float(s.push_target[2]) + step, fn - push_clamp), fn + push_clamp)
         return removed

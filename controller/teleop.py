@@ -76,6 +76,7 @@ class Retargeter:
         self.q_ref = q.copy()
         self.frozen = {n: poses[n] for n in contacts}
         self.targets = dict(poses)
+        self._target_arrays: dict[str, tuple] = {}     # the filter outputs each target was made from
         for name, f in self.filters.items():
             f.reset(poses[name].translation, poses[name].rotation)
         self.ramp = 0.0 if robot.startup_ramp > 0 else 1.0
@@ -235,14 +236,16 @@ class Retargeter:
         self.qp.eq.update(st.q, st.wrenches, {n: s.rotation for n, s in self.contacts.items()},
                           self.switcher.active_mask())
         for name, f in self.filters.items():
-            pose = self.qp.eq.placements[name]
             if self.contacts[name].in_contact:
-                fr = self.frozen[name]
-                f.hold(fr.translation, fr.rotation)
-            else:
-                extra = None if admittance is None else admittance.get(name)
-                p, R = f.update(self.time, pose.translation, pose.rotation, extra)
-                self.targets[name] = pin.SE3(R, p)
+                f.hold(self.frozen[name])
+                continue
+            pose = self.qp.eq.placements[name]
+            extra = None if admittance is None else admittance.get(name)
+            p, R = f.update(self.time, pose.translation, pose.rotation, extra)
+            made_from = self._target_arrays.get(name)
+            if made_from is None or p is not made_from[0] or R is not made_from[1]:
+                self.targets[name] = pin.SE3(R, p)   # the filter returns its same arrays while it holds
+                self._target_arrays[name] = (p, R)
         try:
             self.qp.build(st, self.contacts, self.frozen, self.targets, self.q_ref, kinematics_done=True)
             x = self.qp.solve()
