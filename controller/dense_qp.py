@@ -10,6 +10,8 @@ constrained initial guess).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import proxsuite
 
@@ -97,5 +99,5 @@ class DenseQP:
         return self.status == SOLVED
 
     def result_ok(self) -> bool:
-        """Solved, and the result is finite."""
-        return self.status == SOLVED and bool(np.isfinite(self.qp.results.x).all())
+        """Solved, and the result is finite (its sum is: a NaN or ±inf anywhere makes it non-finite)."""
+        return self.status == SOLVED and math.isfinite(self.qp.results.x.sum())

@@ -108,9 +108,9 @@ class WrenchEstimator:
         self.filtered = np.zeros(m)   # λ̃_read, complementary filter
         self._rate_lp = LowPass(c.derivative_cutoff_hz, dt)
         self._previous: np.ndarray | None = None
-        self._filter_ready = np.zeros(len(robot.effectors), bool)
+        self._filter_ready = (False,) * len(robot.effectors)   # per effector: filter ran last tick
         self._sizes = [e.size for e in robot.effectors.values()]
-        self._masks: dict[bytes, np.ndarray] = {}
+        self._masks: dict[tuple[bool, ...], np.ndarray] = {}
         #: (name, slice of ``read``, is a point contact) per effector, config order
         self._layout = [(e.name, self.slices[e.name], e.kind == "point") for e in robot.effectors.values()]
         self.kinematics = MeasuredKinematics(robot)
@@ -119,7 +119,7 @@ class WrenchEstimator:
         self._previous = None
         self._rate_lp.reset()
         self.rate[:] = 0.0
-        self._filter_ready[:] = False
+        self._filter_ready = (False,) * len(self._sizes)
 
     def update_read(self, m: Measurements, rotations: dict[str, np.ndarray]) -> np.ndarray:
         """Only express the measured wrenches in the contact frames (``self.read``, m,); no filtering."""
@@ -150,22 +150,21 @@ class WrenchEstimator:
         self.rate[:] = self._rate_lp.update((read - self._previous) / self.dt)
         self._previous[:] = read
         a, f = self.alpha, self.filtered
-        in_contact = np.asarray(in_contact, bool)
-        running = self._filter_ready & in_contact if blend else np.zeros_like(in_contact)
-        if running.all():
+        contact = tuple(in_contact.tolist() if isinstance(in_contact, np.ndarray) else map(bool, in_contact))
+        running = tuple(r and c for r, c in zip(self._filter_ready, contact)) if blend else (False,) * len(contact)
+        if all(running):
             f += predicted_change
             f *= a
             f += (1.0 - a) * read
-        elif running.any():
-            key = running.tobytes()
-            mask = self._masks.get(key)
+        elif any(running):
+            mask = self._masks.get(running)
             if mask is None:     # per-component mask of the running filters, one per contact set
-                mask = self._masks[key] = np.repeat(running, self._sizes)
+                mask = self._masks[running] = np.repeat(running, self._sizes)
             blended = a * (f + predicted_change) + (1.0 - a) * read
             np.copyto(f, np.where(mask, blended, read))
         else:
             f[:] = read
-        self._filter_ready[:] = in_contact
+        self._filter_ready = contact
 
 
 class TorqueLimitAdaptation:
