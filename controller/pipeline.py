@@ -91,16 +91,7 @@ class ControlPipeline:
 
     def _desired_wrenches(self) -> np.ndarray:
         """λ^d (m,): :meth:`Retargeter.desired_wrench` of every effector, stacked in config order."""
-        return self._desired(self.retargeter.state.wrenches, self.retargeter.desired_wrench)
-
-    def _desired(self, stacked: np.ndarray, per_effector) -> np.ndarray:
-        """The retargeting's stacked ``stacked`` (m,) with the overridden effectors replaced by
-        ``per_effector(name)``: the same as stacking ``per_effector`` of every effector, which returns the
-        state's slice for an effector without an override."""
-        out = stacked.copy()
-        for name in self.retargeter.overrides:
-            out[self.slices[name]] = per_effector(name)
-        return out
+        return self.retargeter.desired_wrenches()
 
     # --- one tick ---------------------------------------------------------------------------
     def tick(self, measurements: Measurements | None) -> tuple[np.ndarray, TickReport]:
@@ -162,7 +153,7 @@ class ControlPipeline:
             ctrl.set_contacts(active, self._rotations(), q_d)
         # (10) Δλ_effort/dt = λ̇^d + Kp (λ^d − λ̃_read) − Kd λ̇_read
         lam_d = self._desired_wrenches()
-        target = self._desired(rt.state.wrench_rates, rt.desired_wrench_rate)
+        target = rt.desired_wrench_rates()
         lam_d -= est.filtered
         lam_d *= c.gain_p
         target += lam_d

@@ -108,6 +108,22 @@ class Retargeter:
             rate[: self.overrides[name].size] = 0.0
         return rate
 
+    def desired_wrenches(self) -> np.ndarray:
+        """Every effector's :meth:`desired_wrench`, stacked in config order (m,; a new array)."""
+        out = self.state.wrenches.copy()
+        for name, force in self.overrides.items():
+            start = self.slices[name].start
+            out[start:start + force.size] = force
+        return out
+
+    def desired_wrench_rates(self) -> np.ndarray:
+        """Every effector's :meth:`desired_wrench_rate`, stacked in config order (m,; a new array)."""
+        out = self.state.wrench_rates.copy()
+        for name, force in self.overrides.items():
+            start = self.slices[name].start
+            out[start:start + force.size] = 0.0
+        return out
+
     def effector_pose(self, name: str) -> pin.SE3:
         """Retargeted (desired) world pose of an effector at the current state ``q^d``."""
         if self._kin_tick != self._tick:

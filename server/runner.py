@@ -133,14 +133,14 @@ class ScenarioRunner:
         self._timing[k], self._iterations[k] = out.retargeting_ms, out.report.iterations
         self._controller_ms[k], self._tick_ms[k] = out.controller_ms, out.tick_ms
         control = self.pipeline.control
-        for name in self.robot.effectors:
-            self.desired_log[k, control.slices[name]] = self.retargeter.desired_wrench(name)
+        self.desired_log[k] = self.retargeter.desired_wrenches()
         truth = None
         if self.physics:
             rotations = {n: c.rotation for n, c in self.retargeter.contacts.items()}
             self.measured_log[k] = self._meter.update_read(self.plant.measurement, rotations)
-            truth = self.plant.sim.ground_truth()
-            self.base_height[k] = truth.base_position[2]
+            sim = self.plant.sim
+            truth = sim.ground_truth() if self.recorder is not None else None
+            self.base_height[k] = sim.base_height
         else:
             self.base_height[k] = self.retargeter.state.q[2]
         if not out.controller_ok:

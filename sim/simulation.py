@@ -186,6 +186,11 @@ class Simulation:
         qs, f = self._qpos_sample, self._free
         return np.concatenate([qs[f:f + 3], wxyz_to_xyzw(qs[f + 3:f + 7]), qs[self._qadr]])
 
+    @property
+    def base_height(self) -> float:
+        """m, true height of the base origin at the sensors' sample time (``ground_truth()``'s)."""
+        return float(self.data.xpos[self._base, 2])
+
     def ground_truth(self) -> GroundTruth:
         """True base pose and CoM at the sensors' sample time, and the fall state."""
         d, b = self.data, self._base
