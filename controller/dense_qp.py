@@ -6,6 +6,16 @@ Shared by the SEIKO Retargeting (:mod:`controller.retargeting`) and the SEIKO Co
 previous solution. ProxSuite's infeasibility detection can misfire from a warm start near active
 constraints, so a failed warm solve is retried once from scratch (new preconditioner, equality-
 constrained initial guess).
+
+The problem is scaled by the (Ruiz) preconditioner computed at the last ``init``; warm updates keep
+it. It goes stale when the problem drifts far from the one it was computed on — after a contact
+switch, the rows of a contact that was free then are live now — and warm solves can then take
+hundreds of iterations per tick (``step_up``: 600–1300 per tick for a second after the right foot's
+contact was re-enabled, 8–17 ms each, against 2 normally). So the next solve recomputes it, keeping
+the warm start, when the owner says the contact set changed (:meth:`refresh_preconditioner`) and
+after any warm solve that needed more than ``SLOW_SOLVE_ITERATIONS``. (Following a slow solve with
+one from scratch instead cured more episodes, but in some runs those cold solves took thousands of
+iterations tick after tick: it was dropped.)
 """
 
 from __future__ import annotations
@@ -22,6 +32,8 @@ COLD = proxsuite.proxqp.InitialGuess.EQUALITY_CONSTRAINED_INITIAL_GUESS
 #: default 1500 inner steps per outer step on degenerate active sets (seen at contact switches);
 #: capped, the outer augmented-Lagrangian loop takes over (step_up p99: 1095 → 5 iterations)
 MAX_ITER, MAX_ITER_IN = 1000, 200
+#: a warm solve needing more iterations than this refreshes the preconditioner at the next solve
+SLOW_SOLVE_ITERATIONS = 100
 
 
 class DenseQP:
@@ -49,6 +61,9 @@ class DenseQP:
         self.status = SOLVED
         self.iterations = 0          # of the last solve() / solve_cold(), retries included
         self.cold_restarts = 0       # warm solves that failed and were retried cold (count)
+        self.preconditioner_refreshes = 0   # warm solves that recomputed the preconditioner (count)
+        self.slow_solves = 0         # warm solves above SLOW_SOLVE_ITERATIONS (each refreshes the scaling)
+        self._refresh = False
 
     @property
     def x(self) -> np.ndarray:
@@ -67,23 +82,34 @@ class DenseQP:
         self.status = info.status
         self.iterations += int(info.iter)
 
+    def refresh_preconditioner(self) -> None:
+        """Recompute the preconditioner at the next solve (still warm-started): the problem's
+        structure changed (e.g. the contact set)."""
+        self._refresh = True
+
     def solve(self) -> bool:
         """Solve the problem now in the arrays, warm; once cold if that fails. True if solved."""
         qp = self.qp
         self.iterations = 0
+        refresh, self._refresh = self._refresh, False
         if not self.initialised:
             self._init(self.l_box, self.u_box)
             self.initialised = True
+            refresh = False
         elif self.box:
             qp.update(H=self.H, g=self.g, A=self.A, b=self.b, C=self.C, l=self.l, u=self.u,
-                      l_box=self.l_box, u_box=self.u_box, update_preconditioner=False)
+                      l_box=self.l_box, u_box=self.u_box, update_preconditioner=refresh)
         else:
             qp.update(H=self.H, g=self.g, A=self.A, b=self.b, C=self.C, l=self.l, u=self.u,
-                      update_preconditioner=False)
+                      update_preconditioner=refresh)
+        self.preconditioner_refreshes += refresh
         self._run()
         if self.status != SOLVED:
             self.cold_restarts += 1
             return self.solve_cold(self.l_box, self.u_box, reset_count=False)
+        if self.iterations > SLOW_SOLVE_ITERATIONS:
+            self._refresh = True          # rescale at the next solve (a solve from scratch here can
+            self.slow_solves += 1         # itself take thousands of iterations, tick after tick)
         return True
 
     def solve_cold(self, l_box: np.ndarray | None = None, u_box: np.ndarray | None = None,

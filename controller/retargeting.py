@@ -148,6 +148,7 @@ class RetargetingQP:
                 r += 6
         self._pose_rows = r
         self._structure = in_contact
+        self.dense.refresh_preconditioner()
 
     def build(self, state: RetargetingState, contacts: dict[str, ContactState],
               frozen: dict[str, pin.SE3], targets: dict[str, pin.SE3], q_ref: np.ndarray,

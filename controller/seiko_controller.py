@@ -228,6 +228,7 @@ class SeikoController:
         self._row_weights = np.concatenate(weights)[:, None]
         self._free_components = ~np.repeat(self.active, [e.size for e in self.effectors])
         self._layout_key = (self.active.tobytes(), tuple(free_targets))
+        self.dense.refresh_preconditioner()      # the problem's structure changed
 
     def step(self, q_desired: np.ndarray, target_rates: np.ndarray, free_targets: dict[str, pin.SE3],
              torque_bound: np.ndarray, integrate: bool = True) -> np.ndarray:

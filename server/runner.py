@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from controller import CommandError, Robot, load_robot
+from controller.dense_qp import SLOW_SOLVE_ITERATIONS
 from controller.estimation import WrenchEstimator
 from controller.robot import place_on_floor
 from server.pipeline import CommandDispatcher, KinematicPlant, Pipeline, SimPlant, describe
@@ -248,7 +249,8 @@ class ScenarioRunner:
             "timing_ms": {"retargeting": _stats(timing), "controller": _stats(self._controller_ms[:ticks]),
                           "tick": _stats(self._tick_ms[:ticks])},
             "qp_iterations": {"median": float(np.median(self._iterations[:ticks])) if ticks else 0.0,
-                              "max": int(np.max(self._iterations[:ticks])) if ticks else 0},
+                              "max": int(np.max(self._iterations[:ticks])) if ticks else 0,
+                              "slow_ticks": int(np.count_nonzero(self._iterations[:ticks] > SLOW_SOLVE_ITERATIONS))},
             "contacts": contacts,
             "effectors": effectors,
             "base": {"final_position": _floats(rt.state.q[:3])},

@@ -55,6 +55,15 @@ def test_no_fall_and_every_command_accepted(step_up):
     assert step_up.runner.base_height[-1] == pytest.approx(1.05 + 0.125, abs=0.02)
 
 
+def test_retargeting_solves_stay_fast(step_up):
+    """No long run of slow warm solves: a stale ProxSuite preconditioner once made ≈ 500 consecutive
+    ticks around the re-enabled right foot (20.5–21.5 s) take 600–1300 iterations (8–17 ms) each;
+    it is now recomputed after a contact switch and after a slow solve."""
+    q = step_up.metrics["qp_iterations"]
+    assert q["median"] <= 3
+    assert q["slow_ticks"] <= 80, q          # ticks over dense_qp.SLOW_SOLVE_ITERATIONS (100)
+
+
 def test_both_feet_end_on_the_step(step_up):
     for k in (0, 1):                                                    # left, right
         end = step_up.soles[-1, k]
