@@ -26,10 +26,6 @@ LOCAL = pin.ReferenceFrame.LOCAL
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
 
-def skew(v: np.ndarray) -> np.ndarray:
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
-
-
 class EquilibriumModel:
     """Evaluates the equilibrium residual, its derivatives and the effector kinematics at one posture.
 

@@ -78,7 +78,7 @@ class ControlPipeline:
     def _start_mode(self) -> None:
         rt = self.retargeter
         if self.mode == "seiko":
-            self.controller.reset(rt.state.q, self._desired_wrenches(), rt.switcher.active_mask(),
+            self.controller.reset(rt.state.q, rt.desired_wrenches(), rt.switcher.active_mask(),
                                   self._rotations())
             self.controller.offset[:] = self.command - rt.state.q[7:]
             np.clip(self.controller.offset, -self.robot.control.max_command_offset,
@@ -88,10 +88,6 @@ class ControlPipeline:
 
     def _rotations(self) -> dict[str, np.ndarray]:
         return {n: s.rotation for n, s in self.retargeter.contacts.items()}
-
-    def _desired_wrenches(self) -> np.ndarray:
-        """λ^d (m,): :meth:`Retargeter.desired_wrench` of every effector, stacked in config order."""
-        return self.retargeter.desired_wrenches()
 
     # --- one tick ---------------------------------------------------------------------------
     def tick(self, measurements: Measurements | None) -> tuple[np.ndarray, TickReport]:
@@ -141,7 +137,7 @@ class ControlPipeline:
         else:
             poses = {n: rt.effector_pose(n) for n in robot.effectors}
             in_contact = {n: s.in_contact for n, s in rt.contacts.items()}
-            self.command = self.baseline.step(q_d, poses, self._desired_wrenches(), self.estimator.filtered,
+            self.command = self.baseline.step(q_d, poses, rt.desired_wrenches(), self.estimator.filtered,
                                               in_contact, self._rotations())
         return self.command, TickReport(report, ok, status, error)
 
@@ -152,7 +148,7 @@ class ControlPipeline:
         if active.tobytes() != ctrl.active.tobytes():    # the retargeting's contact set changed
             ctrl.set_contacts(active, self._rotations(), q_d)
         # (10) Δλ_effort/dt = λ̇^d + Kp (λ^d − λ̃_read) − Kd λ̇_read
-        lam_d = self._desired_wrenches()
+        lam_d = rt.desired_wrenches()                        # λ^d (m,), overrides applied
         target = rt.desired_wrench_rates()
         lam_d -= est.filtered
         lam_d *= c.gain_p
