@@ -94,34 +94,29 @@ class Retargeter:
 
     def desired_wrench(self, name: str) -> np.ndarray:
         """Desired wrench handed downstream: the override when one is set, else the state."""
-        if name in self.overrides:
-            out = self.wrench(name).copy()
-            out[: self.overrides[name].size] = self.overrides[name]
-            return out
-        return self.wrench(name)
+        return self.desired_wrenches()[self.slices[name]] if name in self.overrides else self.wrench(name)
 
     def desired_wrench_rate(self, name: str) -> np.ndarray:
         """Rate (N/s, N·m/s) of :meth:`desired_wrench`: an overridden force is constant."""
-        rate = self.state.wrench_rates[self.slices[name]]
         if name in self.overrides:
-            rate = rate.copy()
-            rate[: self.overrides[name].size] = 0.0
-        return rate
+            return self.desired_wrench_rates()[self.slices[name]]
+        return self.state.wrench_rates[self.slices[name]]
 
     def desired_wrenches(self) -> np.ndarray:
-        """Every effector's :meth:`desired_wrench`, stacked in config order (m,; a new array)."""
-        out = self.state.wrenches.copy()
-        for name, force in self.overrides.items():
-            start = self.slices[name].start
-            out[start:start + force.size] = force
-        return out
+        """Every effector's desired wrench (overrides applied), stacked in config order (m,; a new array)."""
+        return self._with_overrides(self.state.wrenches, None)
 
     def desired_wrench_rates(self) -> np.ndarray:
-        """Every effector's :meth:`desired_wrench_rate`, stacked in config order (m,; a new array)."""
-        out = self.state.wrench_rates.copy()
+        """Every effector's desired wrench rate (an overridden force is constant), stacked (m,; new)."""
+        return self._with_overrides(self.state.wrench_rates, 0.0)
+
+    def _with_overrides(self, stacked: np.ndarray, value: float | None) -> np.ndarray:
+        """A copy of ``stacked`` (m,) whose overridden force components are the override (``value``
+        None) or ``value``."""
+        out = stacked.copy()
         for name, force in self.overrides.items():
             start = self.slices[name].start
-            out[start:start + force.size] = 0.0
+            out[start:start + force.size] = force if value is None else value
         return out
 
     def effector_pose(self, name: str) -> pin.SE3:

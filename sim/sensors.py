@@ -71,7 +71,7 @@ def _skew(p: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -p[2], p[1]], [p[2], 0.0, -p[0]], [-p[1], p[0], 0.0]])
 
 
-def _as_slice(idx: np.ndarray) -> slice | np.ndarray:
+def as_slice(idx: np.ndarray) -> slice | np.ndarray:
     """``idx`` as a slice when it is a contiguous increasing run (a view, no copy), else itself."""
     if len(idx) and np.array_equal(idx, np.arange(idx[0], idx[0] + len(idx))):
         return slice(int(idx[0]), int(idx[0]) + len(idx))
@@ -86,9 +86,9 @@ class SensorReader:
 
     def __init__(self, sm: SimModel):
         self.sm = sm
-        self._pos = _as_slice(np.array([sm.sensor_slice(f"jointpos_{j}").start for j in sm.joint_names]))
-        self._vel = _as_slice(np.array([sm.sensor_slice(f"jointvel_{j}").start for j in sm.joint_names]))
-        self._act = _as_slice(np.asarray(sm.actuator_ids))
+        self._pos = as_slice(np.array([sm.sensor_slice(f"jointpos_{j}").start for j in sm.joint_names]))
+        self._vel = as_slice(np.array([sm.sensor_slice(f"jointvel_{j}").start for j in sm.joint_names]))
+        self._act = as_slice(np.asarray(sm.actuator_ids))
         self._quat = sm.sensor_slice("imu_quat")
         self._gyro = sm.sensor_slice("imu_gyro")
         #: per effector: (name, sensordata indices, matrix mapping them to the reading)

@@ -23,7 +23,7 @@ import numpy as np
 
 from sim.model import SimModel, build_model
 from sim.options import SimOptions
-from sim.sensors import GroundTruth, SensorReader, SensorReadings, wxyz_to_xyzw, xyzw_to_wxyz
+from sim.sensors import GroundTruth, SensorReader, SensorReadings, as_slice, wxyz_to_xyzw, xyzw_to_wxyz
 from sim.spec import Disturbance, ModelError
 
 
@@ -49,9 +49,7 @@ class Simulation:
         self.model = self.sim_model.model
         self.data = mujoco.MjData(self.model)
         self._reader = SensorReader(self.sim_model)
-        act = self.sim_model.actuator_ids
-        contiguous = len(act) > 0 and np.array_equal(act, np.arange(act[0], act[0] + len(act)))
-        self._act = slice(int(act[0]), int(act[0]) + len(act)) if contiguous else act   # a view when possible
+        self._act = as_slice(self.sim_model.actuator_ids)      # a view of ctrl when contiguous
         self._n = len(self.sim_model.joint_names)
         self._qadr = self.sim_model.qpos_adr
         self._free = self.sim_model.free_qpos
