@@ -1,7 +1,8 @@
 """Real-time factor of whole closed-loop scenarios, headless (no recording); JSON out.
 
 Lockstep: physics at 1 kHz (MuJoCo), control at 500 Hz (estimation, retargeting, SEIKO Controller),
-as fast as the machine allows. RTF = simulated time / wall time; the target is ≥ 3.
+as fast as the machine allows. RTF = simulated time / wall time; the target is ≥ 3. A 2 s stall
+probe before and after (``machine.stall_probe``) tells how much of the run a shared VM took away.
 
     OPENBLAS_NUM_THREADS=1 .venv/bin/python bench/bench_closed_loop.py [SCENARIO ...] [--mode seiko]
 """
@@ -15,7 +16,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import argparse  # noqa: E402
 import json  # noqa: E402
 
-from machine import machine  # noqa: E402
+from machine import machine, stall_probe  # noqa: E402
 
 from controller import load_robot  # noqa: E402
 from server.runner import ScenarioRunner  # noqa: E402
@@ -28,7 +29,7 @@ def main() -> None:
     p.add_argument("--mode", default="seiko")
     args = p.parse_args()
     robot = load_robot()
-    out = {"machine": machine()}
+    out = {"machine": machine(), "stalls_before": stall_probe()}
     for name in args.scenarios:
         m = ScenarioRunner(load_scenario(name).with_controller(args.mode), robot=robot).run()
         t = m["timing_ms"]
@@ -37,6 +38,7 @@ def main() -> None:
                      "tick_ms": {k: round(v, 3) for k, v in t["tick"].items()},
                      "retargeting_ms": {k: round(v, 3) for k, v in t["retargeting"].items()},
                      "controller_ms": {k: round(v, 3) for k, v in t["controller"].items()}}
+    out["stalls_after"] = stall_probe()
     print(json.dumps(out, indent=1))
 
 
