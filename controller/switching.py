@@ -3,7 +3,10 @@
 Phases: ``DISABLED`` → (enable) ``ENABLING`` (the normal-force lower bound ratchets up behind the
 force the QP puts on the contact, up to the configured minimum) → ``ENABLED`` → (disable)
 ``DISABLING`` (wrench weight set high, target zero, lower bound 0; the force ramps down at the rate
-limit) → ``DISABLED`` once the normal force is below ``dt × force_rate``.
+limit) → ``DISABLED`` once the normal force is below ``dt × force_rate``. An enable request during
+``DISABLING`` cancels the unloading: the contact, still at its frozen pose, goes back to ``ENABLING``
+and its load ramps up again (the reference implementation refuses the request instead, which leaves
+an operator no way out of an unloading the robot cannot finish).
 
 A request that would leave no support contact (an effector with ``support = true``) enabled and
 not disabling is refused.
@@ -114,15 +117,32 @@ class ContactSwitcher:
 
     # --- requests ---------------------------------------------------------------------------
     def request_enable(self, name: str, rotation: np.ndarray) -> bool:
-        """Start making contact; returns False when already in contact (no change)."""
+        """Start making contact; returns False when already in contact (no change).
+
+        On a contact still unloading this cancels the unloading (:meth:`cancel_disable`; its contact
+        frame is kept and ``rotation`` is ignored).
+        """
         s = self.states[name]
         if s.phase in (Phase.ENABLED, Phase.ENABLING):
             return False
         if s.phase is Phase.DISABLING:
-            raise CommandError("contact.enabled", f"{name} is still unloading; wait until it is removed")
+            return self.cancel_disable(name)
         s.phase, s.f_min, s.push_force, s.push_target = Phase.ENABLING, 0.0, None, None
         s.rotation = np.array(rotation, float)
         return True
+
+    def cancel_disable(self, name: str) -> bool:
+        """Stop unloading ``name``: back to ``ENABLING`` (lower bound 0, ratcheting up behind the
+        force as after an enable). Returns False when it was not unloading."""
+        s = self.states[name]
+        if s.phase is not Phase.DISABLING:
+            return False
+        s.phase, s.f_min = Phase.ENABLING, 0.0
+        return True
+
+    def unloading(self) -> list[str]:
+        """The contacts being unloaded now (config order)."""
+        return [name for name, s in self.states.items() if s.phase is Phase.DISABLING]
 
     def request_disable(self, name: str) -> bool:
         """Start unloading; returns False when already free or unloading."""

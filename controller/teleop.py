@@ -21,6 +21,11 @@ from controller.retargeting import RetargetingQP, RetargetingState, StaticInvers
 from controller.robot import Robot
 from controller.switching import ContactSwitcher, Phase
 
+#: consecutive failed ticks (100 ms at 500 Hz) after which the unloadings in progress are cancelled:
+#: a held state repeats the same problem, so an unloading the QP cannot continue would freeze the
+#: retargeting for good
+ABORT_UNLOADING_AFTER_FAILED_TICKS = 50
+
 
 @dataclass
 class StepReport:
@@ -31,6 +36,8 @@ class StepReport:
     iterations: int
     removed: list[str] = field(default_factory=list)
     error: str | None = None
+    #: contacts whose unloading this tick cancelled after repeated failures (they stay enabled)
+    aborted: list[str] = field(default_factory=list)
 
 
 class Retargeter:
@@ -46,6 +53,8 @@ class Retargeter:
         self.slices = robot.wrench_slices()
         self.time = 0.0
         self.faults = 0
+        self.failed_ticks = 0        # consecutive failed ticks (0 after a solved one)
+        self.aborted_unloadings = 0  # unloadings cancelled after ABORT_UNLOADING_AFTER_FAILED_TICKS failures
         self.overrides: dict[str, np.ndarray] = {}
         self._kin_data = robot.model.createData()
         self._tick, self._kin_tick = 0, -1
@@ -82,6 +91,7 @@ class Retargeter:
         self.ramp = 0.0 if robot.startup_ramp > 0 else 1.0
         self.overrides.clear()
         self.qp.initialised = False
+        self.failed_ticks = 0
         self.last_report = StepReport(True, "reset", 0)
 
     @property
@@ -186,8 +196,9 @@ class Retargeter:
         """Enable (freeze the pose, ramp the load up) or disable (ramp down, then free) a contact.
 
         ``normal`` (world, unit-normalised here) is the surface normal of a point contact, pointing
-        toward the robot; by default the reverse of the hand frame's z axis. Returns False when
-        nothing changes.
+        toward the robot; by default the reverse of the hand frame's z axis. Enabling a contact
+        that is still unloading cancels the unloading: it keeps its frozen pose and frame (``normal``
+        is then ignored) and its load ramps up again. Returns False when nothing changes.
         """
         e = self._effector(effector, "contact.effector")
         if not isinstance(enabled, (bool, np.bool_)):
@@ -209,8 +220,9 @@ class Retargeter:
             if normal is not None:
                 raise CommandError("contact.normal", f"{effector} is a plane contact: its normal is its frame z")
             rotation = np.eye(3)
+        was_in_contact = self.contacts[effector].in_contact
         changed = self.switcher.request_enable(effector, rotation)
-        if changed:
+        if changed and not was_in_contact:
             self.frozen[effector] = pose.copy()
         return changed
 
@@ -270,8 +282,17 @@ class Retargeter:
             st.velocity[:] = 0.0
             st.wrench_rates[:] = 0.0
             self.time += dt
-            self.last_report = StepReport(False, "solver_failure", self.qp.last_iterations, [], str(err))
+            self.failed_ticks += 1
+            aborted = []
+            if self.failed_ticks >= ABORT_UNLOADING_AFTER_FAILED_TICKS:
+                aborted = [n for n in self.switcher.unloading() if self.switcher.cancel_disable(n)]
+                self.aborted_unloadings += len(aborted)
+                if aborted:
+                    err = SolverError(f"{err}; unloading of {', '.join(aborted)} cancelled after "
+                                      f"{self.failed_ticks} failed ticks (the contact stays enabled)")
+            self.last_report = StepReport(False, "solver_failure", self.qp.last_iterations, [], str(err), aborted)
             return self.last_report
+        self.failed_ticks = 0
         self.ramp = min(1.0, self.ramp + dt / robot.startup_ramp) if robot.startup_ramp > 0 else 1.0
         x *= self.ramp
         nv = robot.nv

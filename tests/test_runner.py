@@ -180,12 +180,21 @@ def test_disabling_both_feet_is_refused_and_the_run_goes_on(robot):
     assert m["contacts"]["left_foot"]["phase"] == "disabling"
 
 
-def test_runtime_refusal_of_a_move_on_an_unloading_foot(robot):
-    events = [{"at": 0.1, "contact": {"effector": "right_foot", "enabled": False}},
-              {"at": 0.5, "contact": {"effector": "right_foot", "enabled": True}}]
-    m = ScenarioRunner(scenario(events, duration=0.6), robot=robot).run()
-    assert [(r["event"], r["field"]) for r in m["rejected_commands"]] == [(1, "contact.enabled")]
-    assert "still unloading" in m["rejected_commands"][0]["message"]
+def test_runtime_refusal_of_a_move_on_an_unloading_foot_and_cancelling_the_unloading(robot):
+    # after the 2 s startup ramp (rates fade in after reset): unload for 1 s, then re-enable
+    events = [{"at": 2.0, "contact": {"effector": "right_foot", "enabled": False}},
+              {"at": 2.5, "move": {"effector": "right_foot", "delta": [0, 0, 0.05]}},
+              {"at": 3.0, "contact": {"effector": "right_foot", "enabled": True}}]
+    fz = []
+    m = ScenarioRunner(scenario(events, duration=4.5), robot=robot).run(
+        on_tick=lambda r: fz.append(float(r.retargeter.wrench("right_foot")[2])))
+    assert [(r["event"], r["field"]) for r in m["rejected_commands"]] == [(1, "move.effector")]
+    assert "in contact" in m["rejected_commands"][0]["message"]
+    # re-enabling cancelled the unloading: the force fell at 60 N/s until 3 s, then came back up
+    k0, k1 = round(2.0 / robot.dt), round(3.0 / robot.dt)
+    assert fz[k1 - 1] == pytest.approx(fz[k0 - 1] - 60.0, abs=3.0)      # N unloaded in 1 s
+    assert fz[-1] > fz[k1 - 1] + 20.0                                    # N loaded again after it
+    assert m["contacts"]["right_foot"]["phase"] in ("enabling", "enabled") and m["events_applied"] == 2
 
 
 def test_override_force_is_what_the_runner_reports(robot):

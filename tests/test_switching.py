@@ -169,11 +169,13 @@ def test_disabling_both_feet_is_refused_while_one_unloads(robot):
     assert rt.phase("left_foot") is Phase.ENABLED and rt.phase("right_foot") is Phase.DISABLING
     np.testing.assert_array_equal(rt.state.q, q)
     np.testing.assert_array_equal(rt.state.wrenches, w)
-    # repeated requests are no-ops; re-enabling an unloading contact is refused with a reason
+    # repeated requests are no-ops; re-enabling the unloading contact cancels its unloading, and
+    # then it counts as a support again
     assert rt.set_contact("right_foot", False) is False
-    with pytest.raises(CommandError, match="unloading"):
-        rt.set_contact("right_foot", True)
     assert rt.phase("right_foot") is Phase.DISABLING
+    assert rt.set_contact("right_foot", True) is True
+    assert rt.phase("right_foot") is Phase.ENABLING
+    assert rt.switcher._support_left(exclude="left_foot")
 
 
 # --- pushing mode ------------------------------------------------------------------------------
@@ -305,3 +307,64 @@ def test_solver_failure_on_the_removal_tick_holds_the_state(robot, monkeypatch):
     for _ in range(10):
         assert rt.step().ok
     assert rt.phase("right_foot") is Phase.DISABLED
+
+
+# --- cancelling an unloading -----------------------------------------------------------------------
+
+def test_re_enabling_an_unloading_foot_cancels_the_unloading(robot):
+    """An enable request during DISABLING stops the unloading: the foot keeps its frozen pose, the
+    lower bound ratchets up again and its load comes back; every tick stays in equilibrium (RNEA)."""
+    rt = start(robot)
+    frozen = rt.frozen["right_foot"].copy()
+    f0 = float(rt.wrench("right_foot")[2])
+    rt.set_contact("right_foot", False)
+    for _ in range(round(2.0 / robot.dt)):                       # 2 s at −60 N/s: ≈ 120 N off
+        assert rt.step().ok
+    f_cancel = float(rt.wrench("right_foot")[2])
+    assert f_cancel == pytest.approx(f0 - 2.0 * 60.0, abs=3.0)
+    assert rt.set_contact("right_foot", True) is True          # accepted, not refused
+    assert rt.phase("right_foot") is Phase.ENABLING and rt.contacts["right_foot"].f_min == 0.0
+    assert rt.frozen["right_foot"].isApprox(frozen, 1e-12)     # the pose is not frozen anew
+    assert rt.set_contact("right_foot", True) is False         # a second request changes nothing
+    log, prev = [], rt.state.wrenches.copy()
+    for _ in range(round(3.0 / robot.dt)):
+        rep = rt.step()
+        log.append(check_tick(robot, rt, rep, prev))
+        prev = rt.state.wrenches.copy()
+    assert_every_tick_solved(log)
+    assert_invariants(log)
+    f_min = robot.effectors["right_foot"].normal_force_min
+    assert rt.phase("right_foot") is Phase.ENABLED and rt.contacts["right_foot"].f_min == f_min
+    assert float(rt.wrench("right_foot")[2]) > f_cancel + 20.0      # N: the load came back (not unloading)
+    drift = np.linalg.norm(rt.effector_pose("right_foot").translation - frozen.translation)
+    assert drift < 1e-5                                             # m: the foot never left its pose
+
+
+def test_unloading_is_cancelled_after_repeated_failures(robot, monkeypatch):
+    """A held state repeats the same problem: an unloading the QP cannot continue would freeze the
+    retargeting for good. After ABORT_UNLOADING_AFTER_FAILED_TICKS consecutive failures the
+    unloading is cancelled (reported, the contact stays enabled) and the next ticks solve."""
+    from controller.teleop import ABORT_UNLOADING_AFTER_FAILED_TICKS as N
+    rt = start(robot)
+    rt.set_contact("right_foot", False)
+    for _ in range(100):
+        assert rt.step().ok
+    held = rt.state.copy()
+
+    def fail():
+        raise controller.SolverError("injected failure")
+
+    monkeypatch.setattr(rt.qp, "solve", fail)
+    reports = [rt.step() for _ in range(N)]
+    assert not any(r.ok for r in reports)
+    assert [r.aborted for r in reports[:-1]] == [[]] * (N - 1)
+    assert rt.phase("right_foot") is Phase.ENABLING and reports[-1].aborted == ["right_foot"]
+    assert "right_foot cancelled" in reports[-1].error and rt.aborted_unloadings == 1
+    np.testing.assert_array_equal(rt.state.q, held.q)               # still the last valid state
+    np.testing.assert_array_equal(rt.state.wrenches, held.wrenches)
+    monkeypatch.undo()
+    for _ in range(500):
+        assert rt.step().ok
+    assert rt.failed_ticks == 0 and rt.phase("right_foot") in (Phase.ENABLING, Phase.ENABLED)
+    held_fz = float(held.wrenches[rt.slices["right_foot"]][2])       # ≈ 441 − 100 × 0.12 N
+    assert float(rt.wrench("right_foot")[2]) > held_fz + 5.0            # N: loading again
