@@ -26,6 +26,7 @@ import numpy as np
 import proxsuite
 
 SOLVED = proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
+NOT_RUN = proxsuite.proxqp.QPSolverOutput.PROXQP_NOT_RUN     # the data were refused (non-finite)
 WARM = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
 COLD = proxsuite.proxqp.InitialGuess.EQUALITY_CONSTRAINED_INITIAL_GUESS
 #: ProxSuite outer / inner iteration caps per solve: its semi-smooth Newton can cycle up to its
@@ -63,6 +64,7 @@ class DenseQP:
         self.cold_restarts = 0       # warm solves that failed and were retried cold (count)
         self.preconditioner_refreshes = 0   # warm solves that recomputed the preconditioner (count)
         self.slow_solves = 0         # warm solves above SLOW_SOLVE_ITERATIONS (each refreshes the scaling)
+        self.refused = 0             # solves refused for non-finite data (status NOT_RUN)
         self._refresh = False
 
     @property
@@ -82,6 +84,21 @@ class DenseQP:
         self.status = info.status
         self.iterations += int(info.iter)
 
+    def data_usable(self) -> bool:
+        """No NaN anywhere in the problem, no ±inf but in the bounds (checked by sums, ≈ 5 µs):
+        ProxSuite fed a NaN iterates to its cap, and a warm start from its NaN result poisons the
+        solves after it."""
+        finite = math.isfinite(self.H.sum() + self.g.sum() + self.A.sum() + self.b.sum() + self.C.sum())
+        bounds = self.l.sum(), self.u.sum()       # −inf / +inf entries are fine, a NaN is not
+        if self.box:
+            bounds += (self.l_box.sum(), self.u_box.sum())
+        return finite and not any(math.isnan(x) for x in bounds)
+
+    def _refuse(self) -> bool:
+        self.status = NOT_RUN
+        self.refused += 1
+        return False
+
     def refresh_preconditioner(self) -> None:
         """Recompute the preconditioner at the next solve (still warm-started): the problem's
         structure changed (e.g. the contact set)."""
@@ -91,6 +108,8 @@ class DenseQP:
         """Solve the problem now in the arrays, warm; once cold if that fails. True if solved."""
         qp = self.qp
         self.iterations = 0
+        if not self.data_usable():
+            return self._refuse()
         refresh, self._refresh = self._refresh, False
         if not self.initialised:
             self._init(self.l_box, self.u_box)
@@ -118,11 +137,19 @@ class DenseQP:
         the arrays' own). True if solved."""
         if reset_count:
             self.iterations = 0
+        if not self.data_usable():        # (other box bounds are derived from the checked ones)
+            return self._refuse()
         self.qp.settings.initial_guess = COLD
         self._init(l_box, u_box)
         self._run()
         self.qp.settings.initial_guess = WARM
         return self.status == SOLVED
+
+    def failure(self, name: str, iterations: int) -> str:
+        """A one-line reason for a failed solve of the problem ``name``."""
+        if self.status == NOT_RUN:
+            return f"{name}: non-finite problem data (NaN or inf), not solved"
+        return f"{name}: {self.status.name} after {iterations} iterations"
 
     def result_ok(self) -> bool:
         """Solved, and the result is finite (its sum is: a NaN or ±inf anywhere makes it non-finite)."""

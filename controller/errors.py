@@ -19,6 +19,16 @@ class CommandError(SeikoError, ValueError):
         self.reason = message
 
 
+class SensorError(SeikoError, ValueError):
+    """A sensor frame was rejected (non-finite, wrong size, not a unit quaternion); nothing was
+    updated from it. ``field`` is a dotted path (``"measurements.wrenches.left_foot"``)."""
+
+    def __init__(self, field: str, message: str):
+        super().__init__(f"{field}: {message}")
+        self.field = field
+        self.reason = message
+
+
 class SolverError(SeikoError):
     """A QP did not return a usable solution. The caller holds its last safe state."""
 

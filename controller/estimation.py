@@ -3,7 +3,9 @@
 Only what a real robot measures enters here: joint positions and torques, contact force/torque
 sensors and the IMU. Nothing reads the simulator's ground truth.
 
-- :class:`Measurements`: one tick of sensor readings, in the project convention.
+- :class:`Measurements`: one tick of sensor readings, in the project convention;
+  :func:`check_measurements` rejects a frame that is not finite, of the wrong size, or whose IMU
+  quaternion is not a unit one (:class:`~controller.errors.SensorError` naming the field).
 - :class:`LowPass`: first-order exponential low-pass.
 - :class:`WrenchEstimator`: per contact, the measured wrench in the contact frame, its filtered
   rate ``λ̇_read`` (finite difference + low-pass) and the complementary filter (13)
@@ -19,7 +21,11 @@ from dataclasses import dataclass, field
 import numpy as np
 import pinocchio as pin
 
+from controller.errors import SensorError
 from controller.robot import Robot
+
+#: accepted ‖q‖ of the IMU quaternion (it is normalised before use)
+QUATERNION_NORM_TOLERANCE = 0.01
 
 
 @dataclass
@@ -36,6 +42,33 @@ class Measurements:
     wrenches: dict[str, np.ndarray]
     imu_quaternion: np.ndarray        # (4,) xyzw, base orientation in the world
     imu_angular_velocity: np.ndarray = field(default_factory=lambda: np.zeros(3))  # rad/s, base frame
+
+
+def check_measurements(m: Measurements, robot: Robot) -> None:
+    """Raise :class:`SensorError` naming the first bad field of ``m``; return None if it is usable.
+
+    A non-finite value (NaN, ±inf) would stay in every filter it enters, and from there in the
+    controller's QP, for good: a frame is taken whole or not at all. The common case costs one
+    sum per array.
+    """
+    n = robot.n
+    arrays = [("joint_positions", m.joint_positions, (n,)), ("joint_torques", m.joint_torques, (n,)),
+              ("imu_quaternion", m.imu_quaternion, (4,)), ("imu_angular_velocity", m.imu_angular_velocity, (3,))]
+    wrenches = m.wrenches
+    for e in robot.effectors.values():
+        if e.name not in wrenches:
+            raise SensorError(f"measurements.wrenches.{e.name}", "missing")
+        arrays.append((f"wrenches.{e.name}", wrenches[e.name], (e.size,)))
+    for name, value, shape in arrays:
+        if getattr(value, "shape", None) != shape:
+            raise SensorError(f"measurements.{name}", f"expected shape {shape}, got {np.shape(value)}")
+        if not math.isfinite(value.sum()):
+            raise SensorError(f"measurements.{name}", "must be finite (NaN or inf given)")
+    norm = math.sqrt(float(m.imu_quaternion @ m.imu_quaternion))
+    if abs(norm - 1.0) > QUATERNION_NORM_TOLERANCE:
+        raise SensorError("measurements.imu_quaternion", f"not a unit quaternion (norm {norm:.4g})")
+    if not math.isfinite(m.time):
+        raise SensorError("measurements.time", "must be finite")
 
 
 def lowpass_alpha(cutoff_hz: float, dt: float) -> float:
@@ -79,7 +112,11 @@ class MeasuredKinematics:
         self._fresh: set[int] = set()       # frame ids placed since the last update
 
     def update(self, m: Measurements) -> None:
-        self.q[3:7] = m.imu_quaternion
+        quat = self.q[3:7]
+        quat[:] = m.imu_quaternion
+        norm = math.sqrt(float(quat @ quat))           # 1 within 1 % once check_measurements passed
+        if norm > 0.0:
+            quat /= norm
         self.q[7:] = m.joint_positions
         pin.forwardKinematics(self.robot.model, self.data, self.q)
         self._fresh.clear()

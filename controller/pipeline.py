@@ -5,7 +5,9 @@ sensors → estimation → (free-effector admittance) → retargeting → contro
 Modes: ``kinematic`` (no robot: the retargeted posture is the output), ``open_loop`` (retargeted
 joint positions straight to the servos), ``admittance`` (the effector-admittance baseline) and
 ``seiko`` (SEIKO Controller). A controller solver failure holds the last safe command and is
-reported; the retargeting has its own defined failure behaviour (:class:`Retargeter`).
+reported; the retargeting has its own defined failure behaviour (:class:`Retargeter`). A sensor
+frame that :func:`~controller.estimation.check_measurements` rejects updates nothing: a closed-loop
+controller holds its last command for that tick (status ``sensor_fault``), the retargeting goes on.
 """
 
 from __future__ import annotations
@@ -15,8 +17,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from controller.admittance import EffectorAdmittance, free_effector_twist
-from controller.errors import CommandError, SolverError
-from controller.estimation import LowPass, Measurements, TorqueLimitAdaptation, WrenchEstimator
+from controller.errors import CommandError, SensorError, SolverError
+from controller.estimation import (LowPass, Measurements, TorqueLimitAdaptation, WrenchEstimator,
+                                   check_measurements)
 from controller.robot import Robot
 from controller.seiko_controller import SeikoController
 from controller.teleop import Retargeter, StepReport
@@ -51,6 +54,8 @@ class ControlPipeline:
         self.slices = robot.wrench_slices()
         self.command = robot.q_default[7:].copy()
         self.controller_faults = 0
+        self.sensor_faults = 0          # sensor frames rejected (each held the command one tick)
+        self._sensor_error: str | None = None
         self.torque_limits_enabled = True
         self._zero_wrench = np.zeros(robot.wrench_size)
         self._predicted = np.zeros(robot.wrench_size)      # Δλ_flex = dt·λ̇_flex handed to the estimator
@@ -105,7 +110,14 @@ class ControlPipeline:
         robot, rt = self.robot, self.retargeter
         seiko = self.mode == "seiko"
         self._closed = (seiko or self.mode == "admittance") and measurements is not None
+        self._sensor_error = None
         if measurements is None:
+            return None
+        try:
+            check_measurements(measurements, robot)
+        except SensorError as err:          # nothing is updated from this frame
+            self.sensor_faults += 1
+            self._sensor_error = str(err)
             return None
         if seiko:
             predicted = np.multiply(self.controller.wrench_rates, robot.dt, out=self._predicted)
@@ -125,6 +137,9 @@ class ControlPipeline:
         robot, rt = self.robot, self.retargeter
         ok, status, error = True, self.mode, None
         q_d = rt.state.q
+        if self._sensor_error is not None and self._closed:
+            self.controller_faults += 1         # hold self.command: this tick has no usable sensors
+            return self.command, TickReport(report, False, "sensor_fault", self._sensor_error)
         if self.mode in ("kinematic", "open_loop") or not self._closed:
             self.command = q_d[7:].copy()
         elif self.mode == "seiko":

@@ -24,7 +24,7 @@ import pinocchio as pin
 import proxsuite
 
 from controller.contacts import PLANE_ROWS, POINT_ROWS, plane_polytope_matrix, point_polytope_matrix, polytope_offset
-from controller.dense_qp import SOLVED, DenseQP
+from controller.dense_qp import NOT_RUN, SOLVED, DenseQP
 from controller.equilibrium import EquilibriumModel
 from controller.errors import SolverError
 from controller.geometry import clamp_norm, rotation_error
@@ -262,7 +262,7 @@ class RetargetingQP:
         d.solve()
         self.relaxed = False
         iterations = d.iterations
-        if d.status != SOLVED:
+        if d.status != SOLVED and d.status != NOT_RUN:
             # genuinely infeasible with the hard wrench-rate limits (e.g. a foot unloading while
             # the posture is saturated): degrade gracefully rather than freeze — widen the rate
             # box by RATE_RELAXATION for this tick only, and say so (StepReport.status)
@@ -275,7 +275,7 @@ class RetargetingQP:
             self.relaxations += int(self.relaxed)
         self.last_status, self.last_iterations = d.status, iterations
         if not d.result_ok():
-            raise SolverError(f"retargeting QP: {d.status.name} after {iterations} iterations")
+            raise SolverError(d.failure("retargeting QP", iterations))
         return d.x.copy()
 
     def predicted_torques(self, x: np.ndarray) -> np.ndarray:

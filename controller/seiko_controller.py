@@ -320,7 +320,7 @@ class SeikoController:
         if not dq.result_ok():
             dq.initialised = False
             self.last_status = dq.status.name
-            raise SolverError(f"controller QP: {dq.status.name} after {self.last_iterations} iterations")
+            raise SolverError(dq.failure("controller QP", self.last_iterations))
         self.last_status = "solved"
         v, lam_dot = x[:nv], x[nv:].copy()
         lam_dot[self._free_components] = 0.0

@@ -67,7 +67,15 @@ class Retargeter:
         q = np.array(q, float)
         if q.shape != (robot.nq,) or not np.all(np.isfinite(q)):
             raise CommandError("initial.q", f"expected {robot.nq} finite numbers")
-        q[3:7] /= np.linalg.norm(q[3:7])
+        norm = float(np.linalg.norm(q[3:7]))
+        if norm < 1e-6:
+            raise CommandError("initial.q", "the base quaternion q[3:7] has zero length")
+        q[3:7] /= norm
+        for name, normal in (normals or {}).items():
+            if name in contacts:
+                n = check_finite(f"initial.normals.{name}", normal, 3)
+                if np.linalg.norm(n) < 1e-6:
+                    raise CommandError(f"initial.normals.{name}", "a normal of zero length")
         self.state = RetargetingState(q, np.zeros(robot.wrench_size), np.zeros(robot.n),
                                       np.zeros(robot.nv), np.zeros(robot.wrench_size))
         self._tick += 1

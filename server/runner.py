@@ -20,7 +20,8 @@ import numpy as np
 
 from controller import CommandError, Robot, load_robot
 from controller.dense_qp import SLOW_SOLVE_ITERATIONS
-from controller.estimation import WrenchEstimator
+from controller.errors import SensorError
+from controller.estimation import WrenchEstimator, check_measurements
 from controller.robot import place_on_floor
 from server.pipeline import CommandDispatcher, KinematicPlant, Pipeline, SimPlant, describe
 from server.scenario import RobotInfo, Scenario, ScenarioError, check_scenario, load_scenario
@@ -138,7 +139,11 @@ class ScenarioRunner:
         truth = None
         if self.physics:
             rotations = {n: c.rotation for n, c in self.retargeter.contacts.items()}
-            self.measured_log[k] = self._meter.update_read(self.plant.measurement, rotations)
+            try:      # a frame the controller will reject is not logged either: the last one is kept
+                check_measurements(self.plant.measurement, self.robot)
+                self.measured_log[k] = self._meter.update_read(self.plant.measurement, rotations)
+            except SensorError:
+                self.measured_log[k] = self.measured_log[k - 1] if k else 0.0
             sim = self.plant.sim
             truth = sim.ground_truth() if self.recorder is not None else None
             self.base_height[k] = sim.base_height

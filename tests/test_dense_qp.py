@@ -93,3 +93,35 @@ def test_an_infeasible_problem_is_reported_not_raised(dq):
     assert not dq.solve()
     assert not dq.result_ok()
     assert dq.cold_restarts == 1                       # the warm failure was retried once from scratch
+
+
+@pytest.mark.parametrize("where", ["g", "H", "b", "l", "u_box"])
+def test_non_finite_data_are_refused_and_the_next_solve_is_unharmed(dq, where):
+    """A NaN anywhere (or +inf in the costs) is refused before ProxSuite sees it: status NOT_RUN, a
+    reason naming it, no cold retry; the warm solve of the next valid problem is as accurate as a
+    fresh object's (the object was not poisoned)."""
+    rng = np.random.default_rng(3)
+    random_problem(dq, rng)
+    assert dq.solve()
+    x_before = dq.x.copy()
+    random_problem(dq, rng)
+    getattr(dq, where).reshape(-1)[1] = np.nan
+    assert dq.solve() is False and dq.status == dense_qp.NOT_RUN and dq.refused == 1
+    assert dq.cold_restarts == 0 and not dq.result_ok()
+    assert "non-finite" in dq.failure("test QP", dq.iterations)
+    np.testing.assert_array_equal(dq.x, x_before)                   # ProxSuite was not touched
+    random_problem(dq, rng)
+    dq.g[0] = np.inf
+    assert dq.solve() is False and dq.refused == 2                   # +inf in a cost: refused too
+    random_problem(dq, rng)
+    assert dq.solve() and dq.status == SOLVED
+    np.testing.assert_allclose(dq.x, reference(dq), atol=1e-6)
+
+
+def test_infinite_bounds_are_accepted(dq):
+    """−inf lower / +inf upper bounds are how free rows are written: not refused."""
+    rng = np.random.default_rng(4)
+    random_problem(dq, rng)
+    dq.l[:2], dq.u[2:4], dq.l_box[:3], dq.u_box[3:6] = -np.inf, np.inf, -np.inf, np.inf
+    assert dq.solve() and dq.refused == 0
+    np.testing.assert_allclose(dq.x, reference(dq), atol=1e-6)

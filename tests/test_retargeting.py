@@ -361,3 +361,23 @@ def test_after_a_failure_the_next_tick_is_a_cold_start(moving, monkeypatch):
     results.z[:] = 1e6
     reports = [rt.step() for _ in range(5)]
     assert all(r.ok for r in reports), [r.error for r in reports]
+
+
+def test_reset_refuses_a_zero_quaternion_or_normal_naming_the_field(robot):
+    """Both used to be divided by their zero norm, and the NaN posture made the static inverse
+    dynamics spin; now the reset is refused and the previous state kept."""
+    rt = controller.Retargeter(robot)
+    q_before = rt.state.q.copy()
+    q = robot.q_default.copy()
+    q[3:7] = 0.0
+    with pytest.raises(controller.CommandError) as info:
+        rt.reset(q, ["left_foot", "right_foot"])
+    assert info.value.field == "initial.q" and "zero length" in info.value.reason
+    with pytest.raises(controller.CommandError) as info:
+        rt.reset(robot.q_default, ["left_foot", "right_foot", "left_hand"], {"left_hand": [0.0, 0.0, 0.0]})
+    assert info.value.field == "initial.normals.left_hand"
+    with pytest.raises(controller.CommandError) as info:
+        rt.reset(robot.q_default, ["left_foot", "right_foot", "left_hand"], {"left_hand": [np.nan, 0.0, 1.0]})
+    assert info.value.field == "initial.normals.left_hand"
+    np.testing.assert_array_equal(rt.state.q, q_before)
+    assert rt.step().ok
