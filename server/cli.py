@@ -38,7 +38,8 @@ def _add_scenario(sub: argparse._SubParsersAction) -> None:
     run = verbs.add_parser("run", help="run a scenario (a shipped name or a YAML file)")
     run.add_argument("scenario", metavar="FILE_OR_NAME")
     run.add_argument("--controller", choices=("kinematic", "open_loop", "admittance", "seiko"),
-                     help="override the scenario's controller")
+                     help="override the scenario's controller, its controller events included (a scenario "
+                          "that switches mid-run keeps its start and switches to this mode)")
     run.add_argument("--record", metavar="OUT.rrd", type=Path, help="write a Rerun recording")
     run.add_argument("--metrics", metavar="OUT.json", type=Path, help="write the metrics as JSON")
     run.add_argument("--duration", metavar="S", type=float, help="simulated seconds (default: the scenario's)")
@@ -61,8 +62,10 @@ def cmd_scenario_run(args) -> int:
     if args.duration is not None and not (args.duration > 0 and args.duration < float("inf")):
         raise UsageError(f"--duration: must be a finite number > 0 s, got {args.duration}")
     scenario = load_scenario(args.scenario)
+    if args.controller is not None:   # replaces the file's mode and its controller events' modes
+        scenario = scenario.with_controller(args.controller)
     try:
-        runner = ScenarioRunner(scenario, controller=args.controller, record_path=args.record,
+        runner = ScenarioRunner(scenario, record_path=args.record,
                                 meshes=not args.no_meshes)
     except ControllerNotAvailable as exc:
         raise UsageError(str(exc)) from None
@@ -74,6 +77,11 @@ def cmd_scenario_run(args) -> int:
         args.metrics.parent.mkdir(parents=True, exist_ok=True)
         args.metrics.write_text(json.dumps(metrics, indent=2) + "\n", encoding="utf-8")
     print(summary(metrics))
+    refused = {r["event"] for r in metrics["rejected_commands"]}
+    switches = [f"{e.action.mode} at {e.at:.3f} s" for i, e in scenario.timeline()
+                if e.kind == "controller" and e.at <= metrics["sim_time_s"] + 1e-9 and i not in refused]
+    if switches:   # metrics["controller"] is the mode the run started in
+        print(f"controller switches: {', '.join(switches)}")
     if args.record is not None:
         print(f"recording: {args.record}")
     if args.metrics is not None:

@@ -245,7 +245,8 @@ class ScenarioRunner:
             "scenario": self.scenario.name,
             "source": self.scenario.source,
             "robot": self.robot.name,
-            "controller": self.mode,
+            "controller": self.mode,                      # the mode the run started in
+            "controller_final": self.pipeline.mode,       # the mode at the end (after controller events)
             "sim_time_s": self.time,
             "ticks": ticks,
             "dt_s": self.robot.dt,

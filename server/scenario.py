@@ -2,8 +2,8 @@
 
 The format is the users' contract (``docs/scenarios.md``). Every model forbids unknown keys and
 non-finite numbers; :func:`load_scenario` then checks what needs the robot and the event order
-(effector names, contact states over time, force bounds). Every failure is a
-:class:`ScenarioError` whose lines name the field, e.g. ``events[3].push.normal_force: ...``.
+(effector names, contact states over time, force and speed bounds, joint names and limits). Every
+failure is a :class:`ScenarioError` whose lines name the field, e.g. ``events[3].push.normal_force: ...``.
 
 Units and frames (``docs/conventions.md``): seconds, metres, m/s, newtons; positions and normals in
 the world frame; contact forces in the contact frame; quaternions ``[x, y, z, w]``.
@@ -11,15 +11,17 @@ the world frame; contact forces in the contact frame; quaternions ``[x, y, z, w]
 
 from __future__ import annotations
 
-import math
+import difflib
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from functools import cached_property, lru_cache
 from pathlib import Path
 from typing import Annotated, Literal
 
 import numpy as np
 import yaml
 from pydantic import (
+    AfterValidator,
     BaseModel,
     ConfigDict,
     Field,
@@ -31,7 +33,7 @@ from pydantic import (
 )
 
 import scenarios as _shipped
-from controller.robot import ROBOTS_DIR
+from controller.robot import ROBOTS_DIR, RobotConfigError, load_robot
 from sim.spec import Disturbance, ModelError, WorldObject
 
 SCENARIOS_DIR = Path(_shipped.__file__).resolve().parent
@@ -43,6 +45,15 @@ Positive = Annotated[float, Field(strict=True, allow_inf_nan=False, gt=0)]
 NonNegative = Annotated[float, Field(strict=True, allow_inf_nan=False, ge=0)]
 Vec3 = tuple[Real, Real, Real]
 Quat = tuple[Real, Real, Real, Real]
+
+
+def _nonzero_normal(v):
+    if np.linalg.norm(v) < 1e-6:
+        raise ValueError("a normal of zero length")
+    return v
+
+
+Normal = Annotated[Vec3, AfterValidator(_nonzero_normal)]   # a direction: any length but zero
 
 
 class ScenarioError(ValueError):
@@ -121,7 +132,7 @@ class ControllerGains(_Model):
 
     gain_p: NonNegative | None = None   # 1/s
     gain_d: NonNegative | None = None   # –
-    torque_limits: bool = True          # eq. (11i)/(12) on; off reproduces Fig. 7's middle column
+    torque_limits: StrictBool = True    # eq. (11i)/(12) on; off reproduces Fig. 7's middle column
 
 
 class Event(_Model):
@@ -155,19 +166,12 @@ class Event(_Model):
 
 
 class Initial(_Model):
-    """Contacts enabled at reset; ``normals`` (world, toward the robot) for point contacts among them."""
+    """Contacts enabled at reset; ``normals`` (world, toward the robot) for point contacts among them;
+    ``joints``: absolute angles (rad) replacing the default posture's, within the robot's limits."""
 
     contacts: list[str] = ["left_foot", "right_foot"]
-    normals: dict[str, Vec3] = {}
-    joints: dict[str, float] = {}   # rad, absolute joint angles replacing the default posture's
-
-    @field_validator("joints")
-    @classmethod
-    def _finite_joints(cls, v: dict[str, float]) -> dict[str, float]:
-        for name, angle in v.items():
-            if not math.isfinite(angle):
-                raise ValueError(f"{name}: must be a finite angle in rad")
-        return v
+    normals: dict[str, Normal] = {}
+    joints: dict[str, Real] = {}
 
 
 class Scenario(_Model):
@@ -198,12 +202,14 @@ class Scenario(_Model):
     def with_controller(self, mode: str) -> Scenario:
         """This scenario run with ``mode``: a scenario that switches controller mid-run (``controller``
         events, e.g. open loop first as in Fig. S1) keeps its start and switches to ``mode``
-        instead; one without such events runs ``mode`` throughout."""
+        instead; one without such events runs ``mode`` throughout. ``kinematic`` (no physics) cannot
+        follow a physics start nor be followed by a controller: it, or a start in ``kinematic``,
+        makes the whole run ``mode`` (its switches switch to ``mode``, a no-op)."""
         switches = [e for e in self.events if e.kind == "controller"]
-        if not switches:
-            return self.model_copy(update={"controller": mode})
         events = [e.model_copy(update={"controller": e.action.model_copy(update={"mode": mode})})
                   if e.kind == "controller" else e for e in self.events]
+        if not switches or "kinematic" in (mode, self.controller):
+            return self.model_copy(update={"controller": mode, "events": events})
         return self.model_copy(update={"events": events})
 
     def timeline(self) -> list[tuple[int, Event]]:
@@ -234,11 +240,16 @@ class EffectorInfo:
 
 @dataclass(frozen=True)
 class RobotInfo:
-    """What validation needs from a robot config: effectors and the command speed limit (m/s)."""
+    """What validation needs from a robot config: effectors, the command speed limits (``max_speed``
+    m/s, ``max_angular_speed`` rad/s, the config's ``commands.max_velocity``) and the joints' limits
+    (:attr:`joint_limits`, which loads the robot model on first use)."""
 
     name: str
     effectors: dict[str, EffectorInfo]
     max_speed: float
+    max_angular_speed: float
+    config: Path | None = field(default=None, compare=False, repr=False)      # the TOML the joints load from
+    joints: dict[str, tuple[float, float]] | None = field(default=None, compare=False, repr=False)
 
     @classmethod
     def from_config(cls, name: str) -> RobotInfo:
@@ -250,14 +261,41 @@ class RobotInfo:
             cfg = tomllib.load(f)
         effs = {e["name"]: EffectorInfo(e["kind"], bool(e.get("support", e["kind"] == "plane")),
                                         tuple(float(x) for x in e["normal_force"])) for e in cfg["effectors"]}
-        return cls(str(cfg.get("name", name)), effs, float(cfg["commands"]["max_velocity"][0]))
+        vmax = cfg["commands"]["max_velocity"]
+        return cls(str(cfg.get("name", name)), effs, float(vmax[0]), float(vmax[1]), config=path)
 
     @classmethod
     def from_robot(cls, robot) -> RobotInfo:
         """From a loaded :class:`controller.robot.Robot`."""
         effs = {n: EffectorInfo(e.kind, e.support, (e.normal_force_min, e.normal_force_max))
                 for n, e in robot.effectors.items()}
-        return cls(robot.name, effs, float(robot.commands.max_velocity[0]))
+        return cls(robot.name, effs, float(robot.commands.max_velocity[0]), float(robot.commands.max_velocity[1]),
+                   joints=_joint_limits(robot))
+
+    @cached_property
+    def joint_limits(self) -> dict[str, tuple[float, float]]:
+        """rad, ``joint name: (lower, upper)``: the robot's ``position_lower``/``position_upper`` (URDF
+        limits less the config's margins). Raises :class:`ScenarioError` on ``robot`` if the model
+        cannot be loaded."""
+        if self.joints is not None:
+            return self.joints
+        if self.config is None:
+            raise ScenarioError([("robot", f"no joint limits known for robot {self.name!r}")])
+        path = self.config.resolve()
+        try:
+            return dict(_config_joint_limits(str(path), path.stat().st_mtime_ns))   # a copy of the cached one
+        except (RobotConfigError, OSError, KeyError) as exc:
+            raise ScenarioError([("robot", f"cannot load the robot model of {str(self.config)!r}: {exc}")]) from None
+
+
+def _joint_limits(robot) -> dict[str, tuple[float, float]]:
+    return {n: (float(lo), float(hi)) for n, lo, hi in zip(robot.joint_names, robot.position_lower,
+                                                            robot.position_upper, strict=True)}
+
+
+@lru_cache(maxsize=8)
+def _config_joint_limits(path: str, mtime_ns: int) -> dict[str, tuple[float, float]]:
+    return _joint_limits(load_robot(path))
 
 
 # --- validation ---------------------------------------------------------------------------------
@@ -318,6 +356,22 @@ def check_scenario(scn: Scenario, info: RobotInfo) -> list[tuple[str, str]]:
                 errors.append((f"initial.normals.{name}", f"{name} is a plane contact: its normal is its frame z"))
             elif name not in init.contacts:
                 errors.append((f"initial.normals.{name}", f"{name} is not in initial.contacts"))
+    if init.joints:
+        try:
+            limits = info.joint_limits
+        except ScenarioError as exc:
+            errors += exc.errors
+            limits = None
+        for name, angle in init.joints.items() if limits is not None else ():
+            if name not in limits:
+                close = difflib.get_close_matches(name, limits, n=1, cutoff=0.75)
+                hint = (f"; did you mean {close[0]!r}?" if close
+                        else f" ({len(limits)} joints, e.g. {next(iter(limits))!r})")
+                errors.append((f"initial.joints.{name}", f"unknown joint {name!r}{hint}"))
+            elif not limits[name][0] <= angle <= limits[name][1]:
+                lo, hi = limits[name]
+                errors.append((f"initial.joints.{name}", f"{angle} rad is outside {name}'s limits "
+                                                         f"[{lo:.3f}, {hi:.3f}] rad"))
     if scn.model_error is not None and scn.model_error.payload is not None:
         effector(scn.model_error.payload.effector, "model_error.payload.effector")
 
@@ -331,10 +385,15 @@ def check_scenario(scn: Scenario, info: RobotInfo) -> list[tuple[str, str]]:
             if a.effector in enabled:
                 errors.append((f"{where}.{kind}.effector",
                                f"{a.effector} is in contact at t = {ev.at} s; disable it before moving it"))
-            speed = a.speed if kind == "move" else float(np.linalg.norm(a.linear))
+            speed, turn = ((a.speed, a.angular_speed) if kind == "move"
+                           else (float(np.linalg.norm(a.linear)), float(np.linalg.norm(a.angular))))
             if speed > info.max_speed + 1e-12:
-                field = "speed" if kind == "move" else "linear"
-                errors.append((f"{where}.{kind}.{field}", f"{speed} m/s is above the limit {info.max_speed} m/s"))
+                key = "speed" if kind == "move" else "linear"
+                errors.append((f"{where}.{kind}.{key}", f"{speed} m/s is above the limit {info.max_speed} m/s"))
+            if turn > info.max_angular_speed + 1e-12:
+                key = "angular_speed" if kind == "move" else "angular"
+                errors.append((f"{where}.{kind}.{key}",
+                               f"{turn} rad/s is above the limit {info.max_angular_speed} rad/s"))
         elif kind == "contact" and effector(a.effector, f"{where}.contact.effector"):
             if a.normal is not None and effs[a.effector].kind != "point":
                 errors.append((f"{where}.contact.normal",

@@ -135,3 +135,59 @@ def test_runtime_refusals_are_printed(tmp_path, capsys):
     text = capsys.readouterr().out
     assert "rejected commands: 1" in text and "rejected at 0.200 s, events[1]: contact.enabled: refused" in text
     assert json.loads(out.read_text())["rejected_commands"][0]["event"] == 1
+
+
+def test_validate_reports_bad_initial_values_and_angular_speeds(tmp_path, capsys):
+    path = tmp_path / "initial.yaml"
+    path.write_text("name: initial\nduration: 5\n"
+                    "initial:\n  contacts: [left_foot, right_foot, left_hand]\n"
+                    "  normals: {left_hand: [0, 0, 0]}\n"
+                    "  joints: {arm_right_4_joint: '-0.5', torso_1_joint: true}\n")
+    assert main(["scenario", "validate", str(path)]) == 2
+    assert capsys.readouterr().err.splitlines() == [
+        f"seiko: {path}: initial.normals.left_hand: a normal of zero length",
+        f"seiko: {path}: initial.joints.arm_right_4_joint: Input should be a valid number, got '-0.5'",
+        f"seiko: {path}: initial.joints.torso_1_joint: Input should be a valid number, got True"]
+    path.write_text("name: initial\nduration: 5\n"
+                    "initial: {joints: {arm_right_4: -0.5, arm_right_4_joint: 0.5}}\n"
+                    "events:\n  - {at: 1, move: {effector: left_hand, delta: [0, 0, 0.1], angular_speed: 50}}\n"
+                    "  - {at: 1, velocity: {effector: right_hand, linear: [0, 0, 0], angular: [0, 0, 2],"
+                    " duration: 1}}\n")
+    assert main(["scenario", "validate", str(path)]) == 2
+    assert capsys.readouterr().err.splitlines() == [
+        f"seiko: {path}: initial.joints.arm_right_4: unknown joint 'arm_right_4'; did you mean 'arm_right_4_joint'?",
+        f"seiko: {path}: initial.joints.arm_right_4_joint: 0.5 rad is outside arm_right_4_joint's limits "
+        "[-2.094, -0.262] rad",
+        f"seiko: {path}: events[0].move.angular_speed: 50.0 rad/s is above the limit 1.0 rad/s",
+        f"seiko: {path}: events[1].velocity.angular: 2.0 rad/s is above the limit 1.0 rad/s"]
+
+
+def test_controller_option_replaces_the_files_controller_events(tmp_path, capsys, monkeypatch):
+    """inconsistent_reference starts open loop and switches to seiko at 6 s; ``--controller admittance``
+    keeps the open-loop start and switches to admittance instead: seiko never runs."""
+    from server.pipeline import Pipeline
+
+    switched = []
+    switch = Pipeline.switch
+    monkeypatch.setattr(Pipeline, "switch", lambda self, mode: (switched.append(mode), switch(self, mode))[1])
+    out = tmp_path / "m.json"
+    assert main(["scenario", "run", "inconsistent_reference", "--controller", "admittance", "--duration", "6.2",
+                 "--metrics", str(out)]) == 0
+    m = json.loads(out.read_text())
+    assert switched == ["admittance"]
+    assert m["controller"] == "open_loop" and m["rejected_commands"] == [] and m["events_applied"] == 2
+    assert m["controller_final"] == "admittance"
+    assert m["sim_time_s"] == pytest.approx(6.2) and not m["fell"]
+    text = capsys.readouterr().out
+    assert text.startswith("scenario inconsistent_reference (open_loop): sim 6.200 s")
+    assert "controller switches: admittance at 6.000 s" in text.splitlines()
+
+
+def test_kinematic_controller_option_runs_a_switching_scenario_without_physics(tmp_path, capsys):
+    out = tmp_path / "m.json"
+    assert main(["scenario", "run", "inconsistent_reference", "--controller", "kinematic", "--duration", "6.2",
+                 "--metrics", str(out)]) == 0
+    m = json.loads(out.read_text())
+    assert m["controller"] == "kinematic" and m["rejected_commands"] == [] and m["fall_time_s"] is None
+    assert m["contacts"]["left_foot"]["final_desired_force"][2] == pytest.approx(416.0)    # the override
+    assert "scenario inconsistent_reference (kinematic): sim 6.200 s" in capsys.readouterr().out

@@ -10,6 +10,7 @@ from server.scenario import (
     RobotInfo,
     Scenario,
     ScenarioError,
+    check_scenario,
     list_scenarios,
     load_scenario,
     parse_scenario,
@@ -338,3 +339,108 @@ def test_scenario_is_immutable():
     with pytest.raises(Exception, match="frozen"):
         scn.duration = 3.0
     assert isinstance(scn, Scenario)
+
+
+# --- initial values, angular speeds, controller override -------------------------------------------
+def test_zero_initial_normal_is_rejected():
+    errs = errors_of(base(initial={"contacts": ["left_foot", "right_foot", "left_hand"],
+                                   "normals": {"left_hand": [0, 0, 0]}}))
+    assert errs == {"initial.normals.left_hand": "a normal of zero length"}
+    errs = errors_of(base(initial={"contacts": ["left_foot", "right_foot", "left_hand"],
+                                   "normals": {"left_hand": [1e-9, 0, 0]}}))
+    assert errs == {"initial.normals.left_hand": "a normal of zero length"}
+    scn = parse_scenario(base(initial={"contacts": ["left_foot", "right_foot", "left_hand"],
+                                       "normals": {"left_hand": [0, 0, 0.5]}}))   # any non-zero length
+    assert scn.initial.normals == {"left_hand": (0.0, 0.0, 0.5)}
+
+
+@pytest.mark.parametrize("value, text", [
+    ("0.5", "Input should be a valid number, got '0.5'"),
+    (True, "Input should be a valid number, got True"),
+    (float("nan"), "must be a finite number (NaN or inf given): nan"),
+    (float("-inf"), "must be a finite number (NaN or inf given): -inf"),
+])
+def test_initial_joint_angles_must_be_finite_numbers(value, text):
+    errs = errors_of(base(initial={"joints": {"torso_1_joint": 0.1, "arm_right_4_joint": value}}))
+    assert errs == {"initial.joints.arm_right_4_joint": text}
+
+
+def test_initial_joint_angle_from_yaml_text_must_be_a_number():
+    errs = errors_of("name: x\nduration: 5\ninitial: {joints: {arm_right_4_joint: '-0.5', torso_1_joint: yes}}\n")
+    assert errs == {"initial.joints.arm_right_4_joint": "Input should be a valid number, got '-0.5'",
+                    "initial.joints.torso_1_joint": "Input should be a valid number, got True"}
+
+
+def test_unknown_initial_joint_and_angle_outside_its_limits_are_rejected(robot):
+    i = robot.joint_names.index("arm_right_4_joint")
+    lo, hi = robot.position_lower[i], robot.position_upper[i]     # rad, URDF limits less the margins
+    assert -2.1 < lo < hi < 0.0
+    errs = errors_of(base(initial={"joints": {"arm_right_4": -0.5, "arm_right_4_joint": hi + 0.01,
+                                              "leg_left_2_joint": 0.1, "nose_joint": 0.0}}))
+    assert errs == {
+        "initial.joints.arm_right_4": "unknown joint 'arm_right_4'; did you mean 'arm_right_4_joint'?",
+        "initial.joints.arm_right_4_joint": f"{hi + 0.01} rad is outside arm_right_4_joint's limits "
+                                            f"[{lo:.3f}, {hi:.3f}] rad",
+        "initial.joints.nose_joint": "unknown joint 'nose_joint' (32 joints, e.g. 'leg_left_1_joint')",
+    }
+    errs = errors_of(base(initial={"joints": {"arm_right_4_joint": lo - 1e-3}}))
+    assert list(errs) == ["initial.joints.arm_right_4_joint"]
+    scn = parse_scenario(base(initial={"joints": {"arm_right_4_joint": lo, "torso_1_joint": 0}}))  # bounds included
+    assert scn.initial.joints == {"arm_right_4_joint": lo, "torso_1_joint": 0.0}
+
+
+def test_joint_limits_are_checked_with_a_loaded_robots_info_too(robot):
+    scn = Scenario.model_validate(base(initial={"joints": {"torso_1_joint": 2.0}}))
+    assert check_scenario(scn, RobotInfo.from_robot(robot))[0][0] == "initial.joints.torso_1_joint"
+
+
+def test_angular_speed_above_the_robot_limit_is_rejected(robot):
+    assert robot.commands.max_velocity[1] == 1.0                  # rad/s
+    errs = errors_of(base(events=[
+        {"at": 1, "move": {"effector": "left_hand", "orientation": [0, 0, 0, 1], "angular_speed": 50}},
+        {"at": 1, "velocity": {"effector": "right_hand", "linear": [0, 0, 0], "angular": [0, 3, 4], "duration": 1}},
+        {"at": 2, "velocity": {"effector": "left_hand", "linear": [0, 0.3, 0], "angular": [0, 0, 1.2],
+                               "duration": 1}},
+    ]))
+    assert errs == {"events[0].move.angular_speed": "50.0 rad/s is above the limit 1.0 rad/s",
+                    "events[1].velocity.angular": "5.0 rad/s is above the limit 1.0 rad/s",
+                    "events[2].velocity.linear": "0.3 m/s is above the limit 0.2 m/s",
+                    "events[2].velocity.angular": "1.2 rad/s is above the limit 1.0 rad/s"}
+    parse_scenario(base(events=[                                   # at the limits: valid
+        {"at": 1, "move": {"effector": "left_hand", "orientation": [0, 0, 0, 1], "angular_speed": 1.0}},
+        {"at": 1, "velocity": {"effector": "right_hand", "linear": [0, 0, 0.2], "angular": [0, 0.6, 0.8],
+                               "duration": 1}},
+    ]))
+
+
+def test_robot_info_has_both_speed_limits_and_the_joint_limits(robot):
+    info = RobotInfo.from_config("talos")
+    assert (info.max_speed, info.max_angular_speed) == robot.commands.max_velocity == (0.2, 1.0)
+    limits = info.joint_limits
+    assert list(limits) == robot.joint_names and limits == RobotInfo.from_robot(robot).joint_limits
+    i = robot.joint_names.index("leg_left_4_joint")
+    assert limits["leg_left_4_joint"] == (robot.position_lower[i], robot.position_upper[i])
+
+
+def test_controller_gains_torque_limits_must_be_a_boolean():
+    errs = errors_of(base(controller_gains={"torque_limits": "yes", "gain_d": -1}))
+    assert set(errs) == {"controller_gains.torque_limits", "controller_gains.gain_d"}
+    assert errs["controller_gains.torque_limits"].startswith("Input should be a valid boolean")
+
+
+def test_with_controller_keeps_a_physics_start_and_replaces_the_switches():
+    scn = load_scenario("inconsistent_reference")
+    assert scn.controller == "open_loop" and [e.action.mode for e in scn.events if e.kind == "controller"] == ["seiko"]
+    adm = scn.with_controller("admittance")
+    assert adm.controller == "open_loop"
+    assert [(e.at, e.action.mode) for e in adm.events if e.kind == "controller"] == [(6.0, "admittance")]
+    assert [e for e in adm.events if e.kind != "controller"] == [e for e in scn.events if e.kind != "controller"]
+    assert load_scenario("wall_push").with_controller("open_loop").controller == "open_loop"   # no switches
+
+
+def test_with_controller_kinematic_makes_the_whole_run_kinematic():
+    kin = load_scenario("inconsistent_reference").with_controller("kinematic")
+    assert kin.controller == "kinematic"
+    assert [e.action.mode for e in kin.events if e.kind == "controller"] == ["kinematic"]
+    scn = parse_scenario(base(events=[{"at": 1, "controller": {"mode": "open_loop"}}]))   # a kinematic start
+    assert scn.with_controller("seiko").controller == "seiko"
