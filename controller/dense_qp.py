@@ -42,16 +42,17 @@ class DenseQP:
     dense QP object, warm-started from the previous result."""
 
     def __init__(self, nx: int, n_eq: int, n_in: int, box: bool, eps_abs: float):
-        self.H = np.zeros((nx, nx))
-        self.g = np.zeros(nx)
-        self.A = np.zeros((n_eq, nx))
-        self.b = np.zeros(n_eq)
-        self.C = np.zeros((n_in, nx))
-        self.l = np.zeros(n_in)
-        self.u = np.zeros(n_in)
+        # views into two buffers, so that one reduction checks each (data_usable): the costs and
+        # equality / constraint matrices (finite), and all the bounds (±inf allowed)
+        sizes = [nx * nx, nx, n_eq * nx, n_eq, n_in * nx]
+        self._finite = np.zeros(sum(sizes))
+        H, g, A, b, C = np.split(self._finite, np.cumsum(sizes)[:-1])
+        self.H, self.g, self.A, self.b, self.C = H.reshape(nx, nx), g, A.reshape(n_eq, nx), b, C.reshape(n_in, nx)
         self.box = box
-        self.l_box = np.zeros(nx) if box else None
-        self.u_box = np.zeros(nx) if box else None
+        self._bounds = np.zeros(2 * n_in + (2 * nx if box else 0))
+        self.l, self.u = self._bounds[:n_in], self._bounds[n_in:2 * n_in]
+        self.l_box = self._bounds[2 * n_in:2 * n_in + nx] if box else None
+        self.u_box = self._bounds[2 * n_in + nx:] if box else None
         self.qp = proxsuite.proxqp.dense.QP(nx, n_eq, n_in, box)
         s = self.qp.settings
         s.eps_abs, s.eps_rel = eps_abs, 0.0
@@ -85,14 +86,10 @@ class DenseQP:
         self.iterations += int(info.iter)
 
     def data_usable(self) -> bool:
-        """No NaN anywhere in the problem, no ±inf but in the bounds (checked by sums, ≈ 5 µs):
+        """No NaN anywhere in the problem, no ±inf but in the bounds (two reductions, ≈ 3 µs):
         ProxSuite fed a NaN iterates to its cap, and a warm start from its NaN result poisons the
         solves after it."""
-        finite = math.isfinite(self.H.sum() + self.g.sum() + self.A.sum() + self.b.sum() + self.C.sum())
-        bounds = self.l.sum(), self.u.sum()       # −inf / +inf entries are fine, a NaN is not
-        if self.box:
-            bounds += (self.l_box.sum(), self.u_box.sum())
-        return finite and not any(math.isnan(x) for x in bounds)
+        return math.isfinite(self._finite.sum()) and not math.isnan(self._bounds.min())   # min: NaN if any
 
     def _refuse(self) -> bool:
         self.status = NOT_RUN
