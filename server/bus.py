@@ -208,8 +208,8 @@ def bus_from_args(node: str, args, timeout: float = 10.0) -> Bus:
 
 def serve_queries(session: zenoh.Session, key: str, handler, name: str = "") -> threading.Thread:
     """Declare a queryable on ``key`` and answer it on a daemon thread: ``handler(query) -> dict``
-    is sent as the JSON reply. Exceptions in the handler become an ``internal`` error reply; the
-    thread ends when the session closes."""
+    is sent as the JSON reply. An exception in the handler becomes an error reply of kind
+    ``unavailable`` ("internal error: …"); the thread ends when the session closes."""
     from server.protocol import error_reply
 
     queryable = session.declare_queryable(key, zenoh.handlers.FifoChannel(64))

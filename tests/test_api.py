@@ -173,10 +173,10 @@ def request_strategy(spec: dict):
             return "valid", url, body, None
         m = draw(st.sampled_from(MUTATIONS))
         keys = [k for k, v in (body or {}).items() if isinstance(v, (int, float, list)) and not isinstance(v, bool)]
-        if m == "nan" and keys:
-            return m, url, None, _nan_text(body, draw(st.sampled_from(keys)))
+        if m == "nan" and keys:                     # (the body slot: the unmutated body, for the checks; raw is sent)
+            return m, url, body, _nan_text(body, draw(st.sampled_from(keys)))
         if m == "inf_list" and keys:
-            return m, url, None, json.dumps({**body, keys[0]: "__X__"}).replace('"__X__"', "[Infinity, 0, 0]").encode()
+            return m, url, body, json.dumps({**body, keys[0]: "__X__"}).replace('"__X__"', "[Infinity, 0, 0]").encode()
         if m == "wrong_type" and body:
             key = draw(st.sampled_from(sorted(body)))
             wrong = [1, {"a": 1}, [True], True] if isinstance(body[key], str | None) else ["x", {"a": 1}, [True]]
@@ -197,6 +197,25 @@ def request_strategy(spec: dict):
         return "unknown_key", url, {**(body or {}), "surprise": 1}, None
 
     return one()
+
+
+ROUTE_COMMANDS = (("/api/targets/", "move"), ("/api/velocity/", "velocity"), ("/api/contacts/", "contact"),
+                  ("/api/push/", "push"), ("/api/controller", "controller"), ("/api/disturbance", "disturbance"),
+                  ("/api/scenario", "reset"), ("/api/recording/start", "recording"))
+
+
+def non_finite_error(url: str, original: dict, raw: bytes) -> tuple[str, str]:
+    """The exact ``error.field`` and a text of ``error.message`` for a body whose one number or
+    vector was replaced by NaN or ``[Infinity, 0, 0]``: the non-finite number itself is named
+    (``move.speed``, ``move.delta[0]``: "finite"), a NaN for a vector or a list for a number by
+    the key and the type wanted ("valid tuple", "valid number")."""
+    sent = json.loads(raw)
+    key = next(k for k in sent if json.dumps(sent[k]) != json.dumps(original.get(k)))
+    cmd = next(c for prefix, c in ROUTE_COMMANDS if url.startswith(prefix))
+    value, before = sent[key], original[key]
+    if isinstance(value, list):
+        return (f"{cmd}.{key}[0]", "finite") if isinstance(before, list) else (f"{cmd}.{key}", "valid number")
+    return (f"{cmd}.{key}", "valid tuple") if isinstance(before, list) else (f"{cmd}.{key}", "finite")
 
 
 ALLOWED = {"valid": {200, 409, 422, 503}, "unknown_effector": {404}, "missing": {200, 404, 409, 422},
@@ -222,7 +241,9 @@ def test_property_based_requests_from_the_openapi_schema(stack, openapi):
         if status == 503:
             assert reply["error"]["field"] in ("robot_link", "control"), reply   # a stall of the shared machine
         if kind == "nan" or kind == "inf_list":
-            assert "finite" in reply["error"]["message"] or reply["error"]["field"], reply
+            field, text = non_finite_error(url, body, raw)
+            assert status == 422 and reply["error"]["kind"] == "invalid", (case, status, reply)
+            assert reply["error"]["field"] == field and text in reply["error"]["message"], (case, field, text, reply)
 
     run()
     total = sum(seen.values())

@@ -91,6 +91,10 @@ def test_keys_and_json_helpers():
     ({"type": "move", "effector": "left_hand", "delta": [0, 0, 0.1], "foo": 1}, "move.foo", "invalid", "unknown key"),
     ({"type": "move", "effector": "nose", "delta": [0, 0, 0.1]}, "move.effector", "invalid", "unknown effector"),
     ({"type": "velocity", "effector": "left_hand", "linear": [1, 0, 0]}, "velocity.linear", "invalid", "limit"),
+    ({"type": "velocity", "effector": "left_hand", "linear": [0, 0, 0.01], "duration": 1e9}, "velocity.duration",
+     "invalid", "at most 1.0 s"),
+    ({"type": "velocity", "effector": "left_hand", "linear": [0, 0, 0.01], "duration": 1.001}, "velocity.duration",
+     "invalid", "at most 1.0 s"),
     ({"type": "contact", "effector": "left_foot", "enabled": 1}, "contact.enabled", "invalid", "boolean"),
     ({"type": "contact", "effector": "left_foot", "enabled": True, "normal": [0, 0, 1]}, "contact.normal",
      "invalid", "plane contact"),
@@ -119,6 +123,8 @@ def test_valid_commands_become_scenario_events():
     cmd = parse_command({"type": "velocity", "effector": "left_hand", "linear": [0, 0, 0.01], "protocol": 1})
     check_rules(cmd, INFO, FEET)
     assert cmd.duration == 0.2 and as_event(cmd).kind == "velocity"
+    longest = parse_command({"type": "velocity", "effector": "left_hand", "linear": [0, 0, 0.01], "duration": 1.0})
+    assert longest.duration == 1.0                          # the cap itself is allowed
     push = parse_command({"type": "push", "effector": "left_hand", "normal_force": 30})
     check_rules(push, INFO, FEET | {"left_hand"})            # enabled: accepted
     forces = parse_command({"type": "override_force", "forces": {}})

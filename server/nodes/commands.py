@@ -19,7 +19,7 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, field_validator
 
 from controller.errors import CommandError
 from server.scenario import (
@@ -39,6 +39,7 @@ from server.scenario import (
 from sim.spec import Disturbance
 
 VELOCITY_DURATION = 0.2        # s, default life of a streamed twist (the Retargeter's velocity timeout)
+VELOCITY_MAX_DURATION = 1.0    # s, longest life of one live twist: a stream that stops stops within 1 s
 RECORDING_NAME = r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$"
 LIVE_MODES = ("seiko", "admittance", "open_loop")
 
@@ -60,10 +61,18 @@ class MoveCommand(Move):
 
 
 class VelocityCommand(Velocity):
-    """A streamed twist; ``duration`` defaults to 0.2 s: send it again to keep moving."""
+    """A streamed twist; ``duration`` defaults to 0.2 s and is at most 1 s (a scenario event may
+    stream longer): send it again to keep moving, so that an operator stream that stops just stops."""
 
     type: Literal["velocity"]
     duration: Positive = VELOCITY_DURATION
+
+    @field_validator("duration")
+    @classmethod
+    def _live_duration(cls, v: float) -> float:
+        if v > VELOCITY_MAX_DURATION:
+            raise ValueError(f"at most {VELOCITY_MAX_DURATION} s for a live command (send it again to keep moving)")
+        return v
 
 
 class ContactCommand(Contact):

@@ -21,6 +21,13 @@ pipeline from that frame — measured joints, IMU orientation, the base placed s
 contacts are centred on the origin at z = 0 (``controller.robot.place_on_floor``) — with the
 scenario's initial contacts, and restarts the scenario timeline. The same epoch coming back after a
 loss resumes where it stopped (the robot held the last command meanwhile).
+
+Failures: a (re)initialisation that raises (a zero IMU quaternion, a posture the contacts cannot
+hold) is an ``ERROR`` event and ``robot_link: lost`` with the reason — nothing is commanded — and is
+tried again on the next frame; a tick that raises is an ``ERROR`` event and is skipped (no command
+for that frame: the robot holds the last one). Both are counted (``tick_errors``,
+``init_failures`` in ``P/control/stats`` and the state's ``solver``); a run of failures sends at
+most one event per second. The loop thread never ends on an exception.
 """
 
 from __future__ import annotations
@@ -34,8 +41,8 @@ from collections import deque
 import numpy as np
 import zenoh
 
-from controller.errors import CommandError
-from controller.estimation import Measurements
+from controller.errors import CommandError, SensorError
+from controller.estimation import Measurements, check_measurements
 from controller.pipeline import ControlPipeline
 from controller.robot import place_on_floor
 from server.bus import Bus, Latest, query_json, serve_queries
@@ -67,6 +74,8 @@ from server.protocol import (
 )
 from server.runner import initial_posture
 from server.scenario import RobotInfo, Scenario, ScenarioError, list_scenarios, load_scenario
+
+ERROR_EVENT_EVERY_S = 1.0     # s, at most one ERROR event per second for a run of failing ticks or initialisations
 
 
 class ControlNode:
@@ -110,6 +119,9 @@ class ControlNode:
         self.fell = False
         self.report = None
         self.fault = False
+        self.tick_errors = self.init_failures = 0      # ticks skipped on an exception; failed (re)initialisations
+        self._failing, self._failed_at = False, 0.0
+        self._init_failed_epoch, self._init_failed_at = None, 0.0
         self.outbox: queue.Queue = queue.Queue()
         self.events: deque = deque(maxlen=200)
         self.wake = threading.Event()
@@ -139,18 +151,35 @@ class ControlNode:
         init = self.scenario.initial
         self.pipeline.reset(q, list(init.contacts), {k: np.asarray(v, float) for k, v in init.normals.items()})
 
-    def _initialise(self, epoch: int) -> None:
-        """Restart the pipeline from the measured posture of the current frame (``self.m``)."""
+    def _initialise(self, epoch: int) -> bool:
+        """Restart the pipeline from the measured posture of the current frame (``self.m``).
+
+        Returns False when that fails (e.g. a zero IMU quaternion, a posture the contacts cannot
+        hold): an ``ERROR`` event, ``robot_link`` lost with the reason (nothing is commanded), and
+        :attr:`epoch` left unchanged so that the next frame tries again."""
         init, robot = self.scenario.initial, self.robot
-        q = np.concatenate([np.zeros(3), self.m.imu_quaternion, self.m.joint_positions])
-        feet = [robot.frame_ids[n] for n in init.contacts if robot.effectors[n].kind == "plane"]
-        self._reset_pipeline(place_on_floor(robot.model, q, feet))
+        try:
+            q = np.concatenate([np.zeros(3), self.m.imu_quaternion, self.m.joint_positions])
+            feet = [robot.frame_ids[n] for n in init.contacts if robot.effectors[n].kind == "plane"]
+            self._reset_pipeline(place_on_floor(robot.model, q, feet))
+            self._new_dispatcher()
+        except Exception as exc:  # noqa: BLE001 - reported, retried at the next frame
+            self.init_failures += 1
+            reason = f"control initialisation for robot epoch {epoch} failed: {type(exc).__name__}: {exc}"
+            self.link, self.link_reason = "lost", reason
+            now = time.monotonic()
+            if epoch != self._init_failed_epoch or now - self._init_failed_at > ERROR_EVENT_EVERY_S:
+                self._event("ERROR", f"{reason}; not commanding, retrying at the next frame "
+                                     f"({self.init_failures} failed so far)")
+                self._init_failed_epoch, self._init_failed_at = epoch, now
+            return False
         self.epoch, self.ticks, self.fell, self.fault = epoch, 0, False, False
+        self._init_failed_epoch = None
         self.t_init = self.m.time
-        self._new_dispatcher()
         self._event("INFO", f"robot epoch {epoch}: control (re)initialised from the measured posture "
                             f"({self.pipeline.mode}, scenario {self.scenario.name})")
         gc.freeze()            # long-lived objects out of the collector's way (a full pass is ~150 ms)
+        return True
 
     def control_time(self) -> float:
         """s of robot time since the pipeline's (re)initialisation: the scenario timeline's clock."""
@@ -170,7 +199,27 @@ class ControlNode:
                 self._event("WARN", f"bad sensor frame ignored: {exc}")
                 continue
             with self.lock:
-                self._tick(frame, t_in)
+                try:
+                    self._tick(frame, t_in)
+                except Exception as exc:  # noqa: BLE001 - the last line of defence: skip this tick
+                    self._tick_failed(frame, exc)
+                    continue
+                if self._failing:
+                    self._failing = False
+                    self._event("INFO", f"control ticks recovered ({self.tick_errors} skipped so far)")
+
+    def _tick_failed(self, frame, exc: Exception) -> None:
+        """A tick that raised: skipped (no command for this frame: the robot holds the last one),
+        counted (``tick_errors``) and reported as an ``ERROR`` event — the first of a run of failures,
+        then at most one per :data:`ERROR_EVENT_EVERY_S`."""
+        self.tick_errors += 1
+        now = time.monotonic()
+        if not self._failing or now - self._failed_at > ERROR_EVENT_EVERY_S:
+            self._event("ERROR", f"control tick failed on sensor frame {frame.seq} (robot time {frame.time:.3f} s): "
+                                 f"{type(exc).__name__}: {exc}; tick skipped, the robot holds the last command "
+                                 f"({self.tick_errors} skipped so far)")
+            self._failed_at = now
+        self._failing = True
 
     def _tick(self, frame, t_in: float) -> None:
         m, v = self.m, frame.values
@@ -184,8 +233,8 @@ class ControlNode:
         now = time.monotonic()
         self.last_frame, self.sensor_time = now, frame.time
         self.timing.arrivals.append(now)
-        if frame.epoch != self.epoch:
-            self._initialise(frame.epoch)
+        if frame.epoch != self.epoch and not self._initialise(frame.epoch):
+            return                                       # not initialised: nothing to command
         if self.link != "ok":
             self.link, self.link_reason = "ok", None
             self._event("INFO", "robot link ok: sensor frames arriving, commanding")
@@ -267,8 +316,11 @@ class ControlNode:
         self.wake.set()
         return {"time": self.sensor_time, "control_time": self.control_time()}
 
-    def _forward(self, key: str, cmd, field: str, silence: str, timeout: float = 3.0) -> dict:
-        reply = self.bus.request(key, cmd.model_dump(mode="json"), timeout=timeout)
+    def _forward(self, key: str, cmd, field: str, silence: str, timeout: float = 3.0,
+                 payload: dict | None = None) -> dict:
+        """Send ``payload`` (default: the command's JSON) as a query on ``key``; the reply's error
+        becomes a :class:`CommandRejected`."""
+        reply = self.bus.request(key, cmd.model_dump(mode="json") if payload is None else payload, timeout=timeout)
         if reply is None:
             raise CommandRejected(field, silence, "unavailable")
         if not reply.get("ok"):
@@ -278,6 +330,8 @@ class ControlNode:
         return reply.get("result", {})
 
     def _reset(self, cmd) -> dict:
+        """``reset`` with a shipped scenario, or with none (absent or null): the current scenario again,
+        on this node and on the robot node (which gets no ``scenario`` key: its current one)."""
         scenario = self.scenario
         if cmd.scenario is not None:
             names = [s.name for s in list_scenarios()]
@@ -288,7 +342,8 @@ class ControlNode:
                 scenario = load_scenario(cmd.scenario)
             except ScenarioError as exc:
                 raise CommandRejected("reset.scenario", str(exc)) from None
-        result = self._forward(self.keys.robot_request, cmd, "reset", "the robot node did not answer", timeout=10.0)
+        result = self._forward(self.keys.robot_request, cmd, "reset", "the robot node did not answer", timeout=10.0,
+                               payload=cmd.model_dump(mode="json", exclude_none=True))
         with self.lock:
             self.scenario = scenario
             if scenario.controller in LIVE_MODES:
@@ -317,7 +372,8 @@ class ControlNode:
                 "retargeting_ms": self.retargeting_ms, "tick_ms": float(self.timing.tick[(self.timing.n - 1) %
                                                                                           STATS_WINDOW]),
                 "controller_ms": None, **{k: last.get(k) for k in ("tick_ms_p99", "loop_ms_p99", "tick_hz")},
-                "deadline_misses": self.timing.misses, "ticks": self.timing.n}
+                "deadline_misses": self.timing.misses, "ticks": self.timing.n, "tick_errors": self.tick_errors,
+                "init_failures": self.init_failures}
 
     def state(self) -> dict:
         with self.lock:
@@ -339,20 +395,32 @@ class ControlNode:
         p = self.pipeline
         rotations = {n: s.rotation for n, s in p.retargeter.contacts.items()}
         if p.mode not in ("seiko", "admittance"):        # the estimator only runs in closed loop
-            p.estimator.update_read(self.m, rotations)
+            try:                                         # a rejected frame is not shown either
+                check_measurements(self.m, self.robot)
+                p.estimator.update_read(self.m, rotations)
+            except SensorError:
+                pass
         return p.estimator.read
 
     def stats(self, last: int | None = None) -> dict:
         """``P/control/stats[?last=N]``: timing over the last N ticks (default 60 s of them, ms) and counters."""
         with self.lock:
-            return {"protocol": PROTOCOL, **self.timing.summary(last), "link": self.link, "epoch": self.epoch}
+            return {"protocol": PROTOCOL, **self.timing.summary(last), "link": self.link, "epoch": self.epoch,
+                    "tick_errors": self.tick_errors, "init_failures": self.init_failures}
 
     def _stats_query(self, query) -> dict:
+        """``?last=N``: N an integer ≥ 1 (ticks), capped to the window (``STATS_WINDOW``); anything
+        else is refused with an error naming ``last``. No ``last``: the whole window."""
+        raw = query.parameters.get("last")
+        if raw is None:
+            return self.stats()
         try:
-            last = int(query.parameters.get("last") or 0) or None
-        except (TypeError, ValueError):
-            last = None
-        return self.stats(last)
+            last = int(raw)
+        except ValueError:
+            return error_reply("last", f"an integer number of ticks ≥ 1 is required, got {raw!r}")
+        if last < 1:
+            return error_reply("last", f"an integer number of ticks ≥ 1 is required, got {last}")
+        return self.stats(min(last, STATS_WINDOW))
 
     def _publisher(self, stop: threading.Event) -> None:
         period, next_state = 1.0 / STATE_RATE_HZ, time.monotonic()

@@ -29,12 +29,14 @@ import pinocchio as pin
 import zenoh
 
 from server.bus import Bus, query_json, serve_queries
+from server.live import say
 from server.nodes.commands import RECORDING_NAME
 from server.protocol import PROTOCOL, STATE_RATE_HZ, error_reply, ok_reply
 from server.recording import Recorder, Serve, contact_force_path
 
 DEFAULT_DIR = Path("out/recordings")
 LIVE_FLUSH_S = 0.2        # s between flushes of the served live stream (the viewer's latency)
+WARN_FIRST, WARN_EVERY = 10, 1000   # dropped messages: the first ones reported on stderr, then one in 1000
 
 
 class _Contact:
@@ -48,28 +50,80 @@ class _State:
         self.q = np.asarray(q, float)
 
 
-class StateView:
-    """The part of the Retargeter's interface that ``Recorder.log_retargeter`` reads, from one state message."""
+class BadMessage(ValueError):
+    """A bus message the recorder cannot log (its reason names the key)."""
 
-    def __init__(self, msg: dict):
-        self.msg = msg
-        self.contacts = {n: _Contact(c["enabled"], c["rotation"]) for n, c in msg["contacts"].items()}
-        self.state = _State(msg["q_desired"])
+
+def _array(obj: dict, key: str, shape: tuple | None = None, finite: bool = False) -> np.ndarray:
+    """``obj[key]`` as a float array of ``shape`` (default: a vector); a null entry (how the protocol
+    sends a non-finite number) becomes NaN, unless ``finite``. :class:`BadMessage` naming ``key``."""
+    if key not in obj:
+        raise BadMessage(f"{key}: missing")
+    try:
+        v = np.asarray(obj[key], dtype=float)
+    except (TypeError, ValueError):
+        v = None
+    if v is None or (v.shape != shape if shape is not None else v.ndim != 1) \
+            or (finite and not np.all(np.isfinite(v))):
+        want = f"shape {shape}" if shape is not None else "a list"
+        raise BadMessage(f"{key}: expected {want} of {'finite ' if finite else ''}numbers, got {obj[key]!r}"[:200])
+    return v
+
+
+class StateView:
+    """The part of the Retargeter's interface that ``Recorder.log_retargeter`` reads, from one state message.
+
+    Everything is decoded here, so that a malformed message (a missing key, a null, non-finite or
+    zero-length quaternion, a vector of the wrong size) raises :class:`BadMessage` naming the key
+    before anything is logged. A null number inside a vector is NaN (the protocol's non-finite)."""
+
+    def __init__(self, msg: dict, robot=None):
+        if not isinstance(msg, dict):
+            raise BadMessage(f"a state message is a JSON object, got {type(msg).__name__}")
+        try:
+            contacts, effectors = msg["contacts"], msg["effectors"]
+            self.contacts, self._wrench = {}, {}
+            where = "contacts"
+            for n, c in contacts.items():
+                where = f"contacts.{n}"
+                self.contacts[n] = _Contact(bool(c["enabled"]), _array(c, "rotation", (3, 3)))
+                torque = _array(c, "torque_desired", (3,)) if c.get("torque_desired") is not None else np.zeros(0)
+                self._wrench[n] = np.concatenate([_array(c, "force_desired", (3,)), torque])
+            self._poses = {}
+            for n, e in effectors.items():
+                where = f"effectors.{n}"
+                for which in ("target", "desired"):
+                    self._poses[(n, which)] = self._decode_pose(e, which)
+            where = ""
+            self.state = _State(_array(msg, "q_desired", None if robot is None else (robot.model.nq,)))
+            for n, e in ({} if robot is None else robot.effectors).items():       # what log_retargeter reads
+                if n not in self.contacts or (n, "target") not in self._poses:
+                    raise BadMessage(f"contacts.{n} or effectors.{n}: missing")
+                if self._wrench[n].size != e.size:
+                    raise BadMessage(f"contacts.{n}: {e.kind} contact without a desired "
+                                     f"{'torque' if e.kind == 'plane' else 'force'}")
+        except BadMessage as exc:
+            raise BadMessage(f"{where}.{exc}" if where else str(exc)) from None
+        except (KeyError, TypeError, AttributeError, ValueError) as exc:
+            raise BadMessage(f"{where or 'message'}: {type(exc).__name__}: {exc}") from None
+
+    @staticmethod
+    def _decode_pose(e: dict, which: str) -> pin.SE3:
+        x, y, z, w = _array(e, f"{which}_quaternion", (4,), finite=True)
+        norm = float(np.sqrt(x * x + y * y + z * z + w * w))
+        if norm < 1e-6:
+            raise BadMessage(f"{which}_quaternion: zero length")
+        return pin.SE3(pin.Quaternion(w / norm, x / norm, y / norm, z / norm).toRotationMatrix(),
+                       _array(e, which, (3,)))
 
     def desired_wrench(self, name: str) -> np.ndarray:
-        c = self.msg["contacts"][name]
-        return np.asarray(c["force_desired"] + (c.get("torque_desired") or []), float)
-
-    def _pose(self, name: str, which: str) -> pin.SE3:
-        e = self.msg["effectors"][name]
-        x, y, z, w = e[f"{which}_quaternion"]
-        return pin.SE3(pin.Quaternion(w, x, y, z).toRotationMatrix(), np.asarray(e[which], float))
+        return self._wrench[name]
 
     def target_pose(self, name: str) -> pin.SE3:
-        return self._pose(name, "target")
+        return self._poses[(name, "target")]
 
     def effector_pose(self, name: str) -> pin.SE3:
-        return self._pose(name, "desired")
+        return self._poses[(name, "desired")]
 
 
 class LiveRecorder:
@@ -87,8 +141,19 @@ class LiveRecorder:
         self._last_t = -1.0                           # s on the recording's timeline
 
     def log_state(self, msg: dict) -> None:
+        """Log one state message; :class:`BadMessage` (nothing logged) when it is malformed."""
+        if not isinstance(msg, dict):
+            raise BadMessage(f"a state message is a JSON object, got {type(msg).__name__}")
         if msg.get("time") is None:                   # before the robot's first frame
             return
+        if isinstance(msg["time"], bool) or not isinstance(msg["time"], int | float) or not np.isfinite(msg["time"]):
+            raise BadMessage(f"time: a finite number of seconds or null is required, got {msg['time']!r}")
+        view = StateView(msg, self.recorder.robot)
+        solver = msg.get("solver") or {}
+        if not isinstance(solver, dict):
+            raise BadMessage(f"solver: a JSON object or null is required, got {type(solver).__name__}")
+        measured = {n: _array(c, "force_measured", (3,)) for n, c in msg["contacts"].items()
+                    if c.get("force_measured") is not None}
         if msg.get("epoch") != self.epoch:
             if self.epoch is not None and not self.across_resets:
                 return                                # a reset: this recording is over
@@ -99,12 +164,9 @@ class LiveRecorder:
         if t <= self._last_t:
             return
         self._last_t = t
-        view = StateView(msg)
-        solver = msg.get("solver") or {}
         self.recorder.log_retargeter(t, view, solver.get("retargeting_ms"))
-        for name, c in msg["contacts"].items():
-            if c.get("force_measured") is not None:
-                self.recorder.scalars(contact_force_path(name, "measured"), t, c["force_measured"])
+        for name, force in measured.items():
+            self.recorder.scalars(contact_force_path(name, "measured"), t, force)
         if solver.get("tick_ms") is not None:
             self.recorder.scalars("timing/tick_ms", t, solver["tick_ms"])
         self.samples += 1
@@ -134,6 +196,7 @@ class RecorderNode:
         self.live: LiveRecorder | None = None
         self.lock = threading.Lock()
         self.inbox: deque = deque(maxlen=2000)
+        self.bad_messages = 0                      # bus messages dropped as malformed (see _log)
         self.changed = threading.Event()
         s = bus.session
         self._subs = [s.declare_subscriber(k, lambda smp, kind=kind: self._queue(kind, smp))
@@ -169,6 +232,8 @@ class RecorderNode:
             obj = query_json(query) or {}
         except ValueError as exc:
             return error_reply("", f"not JSON: {exc}")
+        if not isinstance(obj, dict):
+            return error_reply("", f"a JSON object with an 'action' is required, got {type(obj).__name__}")
         if obj.get("protocol", PROTOCOL) != PROTOCOL:
             return error_reply("protocol", f"this node speaks protocol {PROTOCOL}, got {obj.get('protocol')!r}")
         action = obj.get("action", "status")
@@ -207,12 +272,32 @@ class RecorderNode:
 
     def status(self) -> dict | None:
         rec = self.active
-        return None if rec is None else {"protocol": PROTOCOL, "recording": True, **rec.describe()}
+        return None if rec is None else {"protocol": PROTOCOL, "recording": True, **rec.describe(),
+                                         "bad_messages": self.bad_messages}
 
     def _publish_status(self) -> None:
-        Bus.put_json(self.pub_status, self.status() or {"protocol": PROTOCOL, "recording": False})
+        Bus.put_json(self.pub_status, self.status() or {"protocol": PROTOCOL, "recording": False,
+                                                        "bad_messages": self.bad_messages})
 
     # --- loop -----------------------------------------------------------------------------------
+    def _log(self, kind: str, raw: bytes) -> None:
+        """Log one bus message into the recordings. A message that cannot be decoded or logged is
+        dropped, counted (:attr:`bad_messages`, in the status) and reported on stderr (the first
+        :data:`WARN_FIRST`, then one in :data:`WARN_EVERY`); the node keeps running."""
+        try:
+            msg = json.loads(raw)
+            if not isinstance(msg, dict):
+                raise BadMessage(f"a JSON object is required, got {type(msg).__name__}")
+            with self.lock:
+                for rec in (self.active, self.live):
+                    if rec is not None:
+                        getattr(rec, f"log_{kind}")(msg)
+        except Exception as exc:  # noqa: BLE001 - one bad message must not stop the recorder
+            self.bad_messages += 1
+            if self.bad_messages <= WARN_FIRST or self.bad_messages % WARN_EVERY == 0:
+                reason = str(exc) if isinstance(exc, BadMessage) else f"{type(exc).__name__}: {exc}"
+                say("recorder", f"warning: {kind} message dropped ({self.bad_messages} so far): {reason}"[:500])
+
     def run(self, stop: threading.Event) -> None:
         next_status = next_flush = 0.0
         while not stop.is_set():
@@ -220,11 +305,7 @@ class RecorderNode:
                 time.sleep(0.005)
             while self.inbox:
                 kind, raw = self.inbox.popleft()
-                msg = json.loads(raw)
-                with self.lock:
-                    for rec in (self.active, self.live):
-                        if rec is not None:
-                            getattr(rec, f"log_{kind}")(msg)
+                self._log(kind, raw)
             if self.live is not None and time.monotonic() >= next_flush:
                 next_flush = time.monotonic() + LIVE_FLUSH_S
                 with self.lock:

@@ -25,6 +25,7 @@ from collections import deque
 import numpy as np
 
 from server.bus import Bus, Latest, query_json, serve_queries
+from server.nodes.commands import first_error
 from server.protocol import (
     COMMAND_MAGIC,
     FLAG_FELL,
@@ -161,15 +162,22 @@ class RobotNode:
                 d = Disturbance.model_validate(body)
                 self.sim.resolve_body(d.body)
             except ValidationError as exc:
-                e = exc.errors()[0]
-                field = ".".join(str(p) for p in ("disturbance", *e["loc"]))
-                return error_reply(field, e["msg"].removeprefix("Value error, "), command=kind)
+                err = first_error(exc, ("disturbance",))          # disturbance.force[1], as in the docs
+                return error_reply(err.field, err.message, command=kind)
             except ValueError as exc:
                 return error_reply("disturbance.body", str(exc), command=kind)
             return self._run_op(lambda: self.sim.apply_disturbance(d), kind, {"body": d.body})
         if kind == "reset":
             from server.scenario import ScenarioError, load_scenario
-            scenario = body.get("scenario", self.scenario)
+            extra = sorted(set(body) - {"scenario"})
+            if extra:
+                return error_reply(f"reset.{extra[0]}", "unknown key", command=kind)
+            scenario = body.get("scenario")
+            if scenario is None:                                # absent or null: the current scenario again
+                scenario = self.scenario
+            elif not isinstance(scenario, str):
+                return error_reply("reset.scenario", f"a shipped scenario name or null is required, got "
+                                                     f"{type(scenario).__name__}", command=kind)
             try:
                 if isinstance(scenario, str):
                     scenario = load_scenario(scenario)

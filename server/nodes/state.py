@@ -108,10 +108,14 @@ class Timing:
             self.misses += 1
 
     def summary(self, last: int | None = None) -> dict:
-        """Percentiles (ms) over the last ``last`` ticks (default: the whole window, 60 s). ``tick``:
-        ``ControlPipeline.tick``; ``retargeting``: ``Retargeter.step`` inside it; ``controller``: the
-        rest of the tick (estimation and the controller QP); ``loop``: frame received → command sent."""
-        m = min(self.n, STATS_WINDOW if last is None else last)
+        """Percentiles (ms) over the last ``last`` ticks (default: the whole window, 60 s; a larger
+        ``last`` is capped to the window, :data:`STATS_WINDOW` ticks, since older ticks are
+        overwritten). ``tick``: ``ControlPipeline.tick``; ``retargeting``: ``Retargeter.step``
+        inside it; ``controller``: the rest of the tick (estimation and the controller QP); ``loop``:
+        frame received → command sent. Raises ValueError naming ``last`` when it is not ≥ 1."""
+        if last is not None and (isinstance(last, bool) or not isinstance(last, int) or last < 1):
+            raise ValueError(f"last: a number of ticks ≥ 1 is required, got {last!r}")
+        m = min(self.n, STATS_WINDOW if last is None else min(last, STATS_WINDOW))
         if m == 0:
             return {"ticks": 0}
         idx = (np.arange(self.n - m, self.n) % STATS_WINDOW)
