@@ -2,7 +2,8 @@
 
 The format is the users' contract (``docs/scenarios.md``). Every model forbids unknown keys and
 non-finite numbers; :func:`load_scenario` then checks what needs the robot and the event order
-(effector names, contact states over time, force and speed bounds, joint names and limits). Every
+(effector names, contact states over time, force and speed bounds, joint names and limits:
+:func:`server.scenario_checks.check_scenario`, re-exported here with :class:`RobotInfo`). Every
 failure is a :class:`ScenarioError` whose lines name the field, e.g. ``events[3].push.normal_force: ...``.
 
 Units and frames (``docs/conventions.md``): seconds, metres, m/s, newtons; positions and normals in
@@ -11,10 +12,7 @@ the world frame; contact forces in the contact frame; quaternions ``[x, y, z, w]
 
 from __future__ import annotations
 
-import difflib
-import tomllib
-from dataclasses import dataclass, field
-from functools import cached_property, lru_cache
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Literal
 
@@ -33,8 +31,12 @@ from pydantic import (
 )
 
 import scenarios as _shipped
-from controller.robot import ROBOTS_DIR, RobotConfigError, load_robot
+from server.scenario_checks import EffectorInfo, RobotInfo, ScenarioError, check_scenario
 from sim.spec import Disturbance, ModelError, WorldObject
+
+__all__ = ["ACTIONS", "CONTROLLERS", "Contact", "ControllerGains", "ControllerSwitch", "EffectorInfo", "Event",
+           "Initial", "Move", "Push", "RobotInfo", "Scenario", "ScenarioError", "ScenarioInfo", "Velocity",
+           "check_scenario", "list_scenarios", "load_scenario", "parse_scenario", "parse_yaml", "resolve"]
 
 SCENARIOS_DIR = Path(_shipped.__file__).resolve().parent
 CONTROLLERS = ("kinematic", "open_loop", "admittance", "seiko")
@@ -54,15 +56,6 @@ def _nonzero_normal(v):
 
 
 Normal = Annotated[Vec3, AfterValidator(_nonzero_normal)]   # a direction: any length but zero
-
-
-class ScenarioError(ValueError):
-    """A scenario was refused. ``errors`` lists ``(field, message)``; ``str()`` gives one line each."""
-
-    def __init__(self, errors: list[tuple[str, str]], source: str | None = None):
-        self.errors = errors
-        self.source = source
-        super().__init__("\n".join(f"{f}: {m}" if f else m for f, m in errors))
 
 
 class _Model(BaseModel):
@@ -230,74 +223,6 @@ def _drop_none(value, keep=()):
     return value
 
 
-# --- robot facts the checks need (read from the robot config, no model loading) -----------------
-@dataclass(frozen=True)
-class EffectorInfo:
-    kind: str                          # "plane" | "point"
-    support: bool
-    normal_force: tuple[float, float]  # N, [min once loaded, max]
-
-
-@dataclass(frozen=True)
-class RobotInfo:
-    """What validation needs from a robot config: effectors, the command speed limits (``max_speed``
-    m/s, ``max_angular_speed`` rad/s, the config's ``commands.max_velocity``) and the joints' limits
-    (:attr:`joint_limits`, which loads the robot model on first use)."""
-
-    name: str
-    effectors: dict[str, EffectorInfo]
-    max_speed: float
-    max_angular_speed: float
-    config: Path | None = field(default=None, compare=False, repr=False)      # the TOML the joints load from
-    joints: dict[str, tuple[float, float]] | None = field(default=None, compare=False, repr=False)
-
-    @classmethod
-    def from_config(cls, name: str) -> RobotInfo:
-        path = Path(name) if Path(name).suffix else ROBOTS_DIR / f"{name}.toml"
-        if not path.exists():
-            shipped = ", ".join(sorted(p.stem for p in ROBOTS_DIR.glob("*.toml")))
-            raise ScenarioError([("robot", f"unknown robot {name!r} (shipped: {shipped})")])
-        with open(path, "rb") as f:
-            cfg = tomllib.load(f)
-        effs = {e["name"]: EffectorInfo(e["kind"], bool(e.get("support", e["kind"] == "plane")),
-                                        tuple(float(x) for x in e["normal_force"])) for e in cfg["effectors"]}
-        vmax = cfg["commands"]["max_velocity"]
-        return cls(str(cfg.get("name", name)), effs, float(vmax[0]), float(vmax[1]), config=path)
-
-    @classmethod
-    def from_robot(cls, robot) -> RobotInfo:
-        """From a loaded :class:`controller.robot.Robot`."""
-        effs = {n: EffectorInfo(e.kind, e.support, (e.normal_force_min, e.normal_force_max))
-                for n, e in robot.effectors.items()}
-        return cls(robot.name, effs, float(robot.commands.max_velocity[0]), float(robot.commands.max_velocity[1]),
-                   joints=_joint_limits(robot))
-
-    @cached_property
-    def joint_limits(self) -> dict[str, tuple[float, float]]:
-        """rad, ``joint name: (lower, upper)``: the robot's ``position_lower``/``position_upper`` (URDF
-        limits less the config's margins). Raises :class:`ScenarioError` on ``robot`` if the model
-        cannot be loaded."""
-        if self.joints is not None:
-            return self.joints
-        if self.config is None:
-            raise ScenarioError([("robot", f"no joint limits known for robot {self.name!r}")])
-        path = self.config.resolve()
-        try:
-            return dict(_config_joint_limits(str(path), path.stat().st_mtime_ns))   # a copy of the cached one
-        except (RobotConfigError, OSError, KeyError) as exc:
-            raise ScenarioError([("robot", f"cannot load the robot model of {str(self.config)!r}: {exc}")]) from None
-
-
-def _joint_limits(robot) -> dict[str, tuple[float, float]]:
-    return {n: (float(lo), float(hi)) for n, lo, hi in zip(robot.joint_names, robot.position_lower,
-                                                            robot.position_upper, strict=True)}
-
-
-@lru_cache(maxsize=8)
-def _config_joint_limits(path: str, mtime_ns: int) -> dict[str, tuple[float, float]]:
-    return _joint_limits(load_robot(path))
-
-
 # --- validation ---------------------------------------------------------------------------------
 _TAGS = {"wall", "box"}
 
@@ -328,90 +253,6 @@ def _message(err: dict) -> str:
     if "input" in err and not isinstance(err["input"], dict | list):
         msg += f", got {err['input']!r}"
     return msg
-
-
-def check_scenario(scn: Scenario, info: RobotInfo) -> list[tuple[str, str]]:
-    """Checks that need the robot and the timeline; returns ``(field, message)`` pairs (empty: valid)."""
-    errors: list[tuple[str, str]] = []
-    effs = info.effectors
-    known = ", ".join(effs)
-
-    def effector(name: str, field: str) -> bool:
-        if name not in effs:
-            errors.append((field, f"unknown effector {name!r}; known: {known}"))
-            return False
-        return True
-
-    init = scn.initial
-    for j, name in enumerate(init.contacts):
-        effector(name, f"initial.contacts[{j}]")
-    if len(set(init.contacts)) != len(init.contacts):
-        errors.append(("initial.contacts", "an effector is listed twice"))
-    if not any(effs[n].support for n in init.contacts if n in effs):
-        supports = ", ".join(n for n, e in effs.items() if e.support)
-        errors.append(("initial.contacts", f"no support contact enabled (one of {supports}): the robot cannot stand"))
-    for name in init.normals:
-        if effector(name, f"initial.normals.{name}"):
-            if effs[name].kind != "point":
-                errors.append((f"initial.normals.{name}", f"{name} is a plane contact: its normal is its frame z"))
-            elif name not in init.contacts:
-                errors.append((f"initial.normals.{name}", f"{name} is not in initial.contacts"))
-    if init.joints:
-        try:
-            limits = info.joint_limits
-        except ScenarioError as exc:
-            errors += exc.errors
-            limits = None
-        for name, angle in init.joints.items() if limits is not None else ():
-            if name not in limits:
-                close = difflib.get_close_matches(name, limits, n=1, cutoff=0.75)
-                hint = (f"; did you mean {close[0]!r}?" if close
-                        else f" ({len(limits)} joints, e.g. {next(iter(limits))!r})")
-                errors.append((f"initial.joints.{name}", f"unknown joint {name!r}{hint}"))
-            elif not limits[name][0] <= angle <= limits[name][1]:
-                lo, hi = limits[name]
-                errors.append((f"initial.joints.{name}", f"{angle} rad is outside {name}'s limits "
-                                                         f"[{lo:.3f}, {hi:.3f}] rad"))
-    if scn.model_error is not None and scn.model_error.payload is not None:
-        effector(scn.model_error.payload.effector, "model_error.payload.effector")
-
-    enabled = set(init.contacts)     # requested contact states, simulated in time order
-    for i, ev in scn.timeline():
-        where = f"events[{i}]"
-        if ev.at > scn.duration + 1e-12:
-            errors.append((f"{where}.at", f"{ev.at} s is after the end of the scenario (duration {scn.duration} s)"))
-        a, kind = ev.action, ev.kind
-        if kind in ("move", "velocity") and effector(a.effector, f"{where}.{kind}.effector"):
-            if a.effector in enabled:
-                errors.append((f"{where}.{kind}.effector",
-                               f"{a.effector} is in contact at t = {ev.at} s; disable it before moving it"))
-            speed, turn = ((a.speed, a.angular_speed) if kind == "move"
-                           else (float(np.linalg.norm(a.linear)), float(np.linalg.norm(a.angular))))
-            if speed > info.max_speed + 1e-12:
-                key = "speed" if kind == "move" else "linear"
-                errors.append((f"{where}.{kind}.{key}", f"{speed} m/s is above the limit {info.max_speed} m/s"))
-            if turn > info.max_angular_speed + 1e-12:
-                key = "angular_speed" if kind == "move" else "angular"
-                errors.append((f"{where}.{kind}.{key}",
-                               f"{turn} rad/s is above the limit {info.max_angular_speed} rad/s"))
-        elif kind == "contact" and effector(a.effector, f"{where}.contact.effector"):
-            if a.normal is not None and effs[a.effector].kind != "point":
-                errors.append((f"{where}.contact.normal",
-                               f"{a.effector} is a plane contact: its normal is its frame z"))
-            (enabled.add if a.enabled else enabled.discard)(a.effector)
-        elif kind == "push" and effector(a.effector, f"{where}.push.effector") and a.normal_force is not None:
-            if a.effector not in enabled:
-                errors.append((f"{where}.push.effector",
-                               f"{a.effector} is not an enabled contact at t = {ev.at} s (enable it first)"))
-            lo, hi = effs[a.effector].normal_force
-            if not lo <= a.normal_force <= hi:
-                errors.append((f"{where}.push.normal_force",
-                               f"{a.normal_force} N is outside {a.effector}'s bounds [{lo}, {hi}] N"))
-        elif kind == "override_force":
-            for name in a:
-                if effector(name, f"{where}.override_force.{name}") and name not in enabled:
-                    errors.append((f"{where}.override_force.{name}", f"{name} is not in contact at t = {ev.at} s"))
-    return errors
 
 
 def parse_scenario(data, info: RobotInfo | None = None, source: str | None = None) -> Scenario:
