@@ -35,11 +35,12 @@ from server.nodes.commands import (
     DisturbanceCommand,
     RecordingCommand,
     ResetCommand,
+    VelocityCommand,
     field_path,
     parse_command,
 )
 from server.protocol import PROTOCOL
-from server.scenario import Contact, Move, Push, RobotInfo, Velocity, list_scenarios
+from server.scenario import Contact, Move, Push, RobotInfo, list_scenarios
 
 STATUS = {"invalid": 422, "refused": 409, "not_found": 404, "unavailable": 503}
 STATE_MAX_AGE = 1.0             # s: an older state means the control node is gone
@@ -53,7 +54,7 @@ def body_model(name: str, base: type[BaseModel], exclude=("effector", "type")) -
 
 
 TargetBody = body_model("TargetBody", Move)
-VelocityBody = body_model("VelocityBody", Velocity)
+VelocityBody = body_model("VelocityBody", VelocityCommand)   # duration: default 0.2 s, ≤ 1 s
 ContactBody = body_model("ContactBody", Contact)
 PushBody = body_model("PushBody", Push)
 ControllerBody = body_model("ControllerBody", ControllerCommand)

@@ -285,6 +285,8 @@ def test_field_level_422_messages(stack):
     assert s == 422 and r["error"]["field"] == "disturbance.body"
     s, r = http(port, "POST", "/api/contacts/left_foot", {"enabled": "yes"})
     assert s == 422 and r["error"]["field"] == "contact.enabled"
+    s, r = http(port, "POST", "/api/velocity/left_hand", {"linear": [0, 0, 0.01], "duration": 5.0})
+    assert s == 422 and r["error"]["field"] == "velocity.duration" and "at most 1.0 s" in r["error"]["message"]
 
 
 def test_refusals_404_and_409(stack):
@@ -314,6 +316,8 @@ def test_valid_commands_are_accepted_and_reach_the_state(stack):
     assert s == 200 and r["type"] == "controller"
     s, r = http(port, "POST", "/api/disturbance", {"body": "torso", "force": [10, 0, 0], "duration": 0.05})
     assert s == 200 and r["result"]["body"] == "torso"
+    s, r = http(port, "POST", "/api/velocity/left_hand", {"linear": [0, 0, 0.01]})    # duration: 0.2 s
+    assert s == 200 and r["type"] == "velocity"
     s, h = http(port, "GET", "/api/health")
     assert s == 200 and {"robot", "control", "api", "recorder"} <= set(h["nodes"]) and h["control"] is True
     s, html = http(port, "GET", "/docs")

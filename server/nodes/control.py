@@ -27,7 +27,8 @@ hold) is an ``ERROR`` event and ``robot_link: lost`` with the reason — nothing
 tried again on the next frame; a tick that raises is an ``ERROR`` event and is skipped (no command
 for that frame: the robot holds the last one). Both are counted (``tick_errors``,
 ``init_failures`` in ``P/control/stats`` and the state's ``solver``); a run of failures sends at
-most one event per second. The loop thread never ends on an exception.
+most one event per second. The loop thread never ends on an exception, nor does the state publisher
+(a state message that cannot be built is an ``ERROR`` event, counted in ``publish_errors``).
 """
 
 from __future__ import annotations
@@ -120,6 +121,7 @@ class ControlNode:
         self.report = None
         self.fault = False
         self.tick_errors = self.init_failures = 0      # ticks skipped on an exception; failed (re)initialisations
+        self.publish_errors = 0                         # state messages that could not be built or sent
         self._failing, self._failed_at = False, 0.0
         self._init_failed_epoch, self._init_failed_at = None, 0.0
         self.outbox: queue.Queue = queue.Queue()
@@ -406,7 +408,8 @@ class ControlNode:
         """``P/control/stats[?last=N]``: timing over the last N ticks (default 60 s of them, ms) and counters."""
         with self.lock:
             return {"protocol": PROTOCOL, **self.timing.summary(last), "link": self.link, "epoch": self.epoch,
-                    "tick_errors": self.tick_errors, "init_failures": self.init_failures}
+                    "tick_errors": self.tick_errors, "init_failures": self.init_failures,
+                    "publish_errors": self.publish_errors}
 
     def _stats_query(self, query) -> dict:
         """``?last=N``: N an integer ≥ 1 (ticks), capped to the window (``STATS_WINDOW``); anything
@@ -446,6 +449,11 @@ class ControlNode:
                     Bus.put_json(self.pub_state, self.state())
             except zenoh.ZError:
                 return
+            except Exception as exc:  # noqa: BLE001 - one bad state message must not end the publisher
+                self.publish_errors += 1
+                if self.publish_errors == 1 or self.publish_errors % 1000 == 0:
+                    self._event("ERROR", f"state not published: {type(exc).__name__}: {exc} "
+                                         f"({self.publish_errors} so far)")
 
     def _after_tick(self) -> None:
         """Wait (≤ 2 periods) for the loop to send its next command: the state is then built and
