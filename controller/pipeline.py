@@ -18,8 +18,7 @@ import numpy as np
 
 from controller.admittance import EffectorAdmittance, free_effector_twist
 from controller.errors import CommandError, SensorError, SolverError
-from controller.estimation import (LowPass, Measurements, TorqueLimitAdaptation, WrenchEstimator,
-                                   check_measurements)
+from controller.estimation import LowPass, Measurements, TorqueLimitAdaptation, WrenchEstimator, check_measurements
 from controller.robot import Robot
 from controller.seiko_controller import SeikoController
 from controller.teleop import Retargeter, StepReport

@@ -11,6 +11,7 @@ import json
 import threading
 import time
 import uuid
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -226,6 +227,10 @@ def test_a_reset_without_a_scenario_restarts_both_nodes_with_the_current_one(rob
             assert r["error"]["field"] == "reset.scenario" and r["error"]["kind"] == "invalid", r
             r = bus.request(bus.keys.robot_request, {"type": "reset", "scenery": "hand_push"}, timeout=10.0)
             assert r["error"] == {"field": "reset.scenery", "message": "unknown key", "kind": "invalid"}, r
+            # a bus client names shipped scenarios, never files (even the shipped file by its path)
+            path = str(Path(__file__).resolve().parents[1] / "scenarios" / "hand_push.yaml")
+            r = bus.request(bus.keys.robot_request, {"type": "reset", "scenario": path}, timeout=10.0)
+            assert r["error"]["field"] == "reset.scenario" and r["error"]["kind"] == "not_found", r
             assert run.thread.is_alive() and robot_node.scenario is not None
             assert robot_node.scenario.name == "hand_support_disturbance"
         finally:

@@ -168,7 +168,7 @@ class RobotNode:
                 return error_reply("disturbance.body", str(exc), command=kind)
             return self._run_op(lambda: self.sim.apply_disturbance(d), kind, {"body": d.body})
         if kind == "reset":
-            from server.scenario import ScenarioError, load_scenario
+            from server.scenario import ScenarioError, list_scenarios, load_scenario
             extra = sorted(set(body) - {"scenario"})
             if extra:
                 return error_reply(f"reset.{extra[0]}", "unknown key", command=kind)
@@ -178,6 +178,9 @@ class RobotNode:
             elif not isinstance(scenario, str):
                 return error_reply("reset.scenario", f"a shipped scenario name or null is required, got "
                                                      f"{type(scenario).__name__}", command=kind)
+            elif scenario not in {s.name for s in list_scenarios()}:   # a bus client names no file path
+                return error_reply("reset.scenario", f"unknown shipped scenario {scenario!r}", command=kind,
+                                   kind="not_found")
             try:
                 if isinstance(scenario, str):
                     scenario = load_scenario(scenario)
