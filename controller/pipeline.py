@@ -24,6 +24,9 @@ from controller.seiko_controller import SeikoController
 from controller.teleop import Retargeter, StepReport
 
 MODES = ("kinematic", "open_loop", "admittance", "seiko")
+#: s, over which a switch to open_loop or admittance blends the command step away (the reference
+#: implementation ramps its output over 2 s too)
+TRANSFER_TIME = 2.0
 
 
 @dataclass
@@ -60,6 +63,8 @@ class ControlPipeline:
         self._predicted = np.zeros(robot.wrench_size)      # Δλ_flex = dt·λ̇_flex handed to the estimator
         self._no_torque_bound = np.full(robot.n, 1e6)      # N·m, torque limits disabled
         self._closed = False
+        self._transfer_from: np.ndarray | None = None     # command in force at a switch still being blended
+        self._transfer_ratio = 0.0
         self.mode = "kinematic"
         self.set_mode(mode)
 
@@ -71,6 +76,7 @@ class ControlPipeline:
         self.torque_filter.reset()
         self.command = self.retargeter.state.q[7:].copy()
         self._start_mode()
+        self._transfer_from = None             # nothing to blend from after a reset
 
     def set_mode(self, mode: str) -> None:
         """Switch controller mode; the new one starts from the current retargeted state."""
@@ -80,15 +86,23 @@ class ControlPipeline:
         self._start_mode()
 
     def _start_mode(self) -> None:
-        rt = self.retargeter
+        """Bumpless: seiko starts its flexible state at the command in force (δ = θ − q^d_j, within
+        its limits); open_loop and admittance blend the step between the command in force and their
+        own output away over ``TRANSFER_TIME`` (:meth:`_transfer`)."""
+        rt, robot = self.retargeter, self.robot
+        q_d = rt.state.q
+        self._transfer_from = None
         if self.mode == "seiko":
-            self.controller.reset(rt.state.q, rt.desired_wrenches(), rt.switcher.active_mask(),
-                                  self._rotations())
-            self.controller.offset[:] = self.command - rt.state.q[7:]
-            np.clip(self.controller.offset, -self.robot.control.max_command_offset,
-                    self.robot.control.max_command_offset, out=self.controller.offset)
-        elif self.mode == "admittance":
-            self.baseline.reset(rt.state.q)
+            max_offset = robot.control.max_command_offset
+            offset = np.clip(self.command - q_d[7:], -max_offset, max_offset)
+            offset = np.clip(offset, robot.position_lower - q_d[7:], robot.position_upper - q_d[7:])
+            self.torque_limits.reset()
+            self.controller.reset(q_d, rt.desired_wrenches(), rt.switcher.active_mask(), self._rotations(), offset)
+        elif self.mode in ("open_loop", "admittance"):
+            if self.mode == "admittance":
+                self.baseline.reset(q_d)
+            self._transfer_from = self.command.copy()     # the step to blend away at the first tick
+            self._transfer_ratio = 0.0
 
     def _rotations(self) -> dict[str, np.ndarray]:
         return {n: s.rotation for n, s in self.retargeter.contacts.items()}
@@ -153,7 +167,21 @@ class ControlPipeline:
             in_contact = {n: s.in_contact for n, s in rt.contacts.items()}
             self.command = self.baseline.step(q_d, poses, rt.desired_wrenches(), self.estimator.filtered,
                                               in_contact, self._rotations())
+        if self._transfer_from is not None:
+            self.command = self._transfer(self.command)
         return self.command, TickReport(report, ok, status, error)
+
+    def _transfer(self, output: np.ndarray) -> np.ndarray:
+        """After a switch to open_loop or admittance: ``output + (1 − r) (θ_switch − output_switch)``,
+        r rising from 0 to 1 over ``TRANSFER_TIME`` — the step between the command in force at the
+        switch and the new mode's first output fades out, then the new mode commands alone."""
+        if self._transfer_ratio == 0.0:
+            self._transfer_step = self._transfer_from - output
+        self._transfer_ratio = min(1.0, self._transfer_ratio + self.robot.dt / TRANSFER_TIME)
+        if self._transfer_ratio >= 1.0:
+            self._transfer_from = None
+            return output
+        return output + (1.0 - self._transfer_ratio) * self._transfer_step
 
     def _seiko_step(self, q_d: np.ndarray) -> np.ndarray:
         rt, c = self.retargeter, self.robot.control

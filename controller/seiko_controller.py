@@ -80,18 +80,20 @@ class SeikoController:
 
     # --- state --------------------------------------------------------------------------------
     def reset(self, q_desired: np.ndarray, wrenches: np.ndarray, active: np.ndarray,
-              rotations: dict[str, np.ndarray]) -> None:
-        """Start from the retargeted state: ``q̃ = q^d``, ``λ̃ = λ^d``, ``δ = 0``; then ``init``."""
+              rotations: dict[str, np.ndarray], offset: np.ndarray | None = None) -> None:
+        """Start from the retargeted state: ``q̃ = q^d``, ``λ̃ = λ^d``, ``δ = offset`` (default 0: the
+        command θ = q^d_j + δ the robot is given now, for a bumpless start); then ``init`` solves the
+        flexible equilibrium at that command."""
         self.q = np.array(q_desired, float)
         self.wrenches = np.array(wrenches, float)
-        self.offset[:] = 0.0
+        self.offset[:] = 0.0 if offset is None else offset
         self.wrench_rates[:] = 0.0
         self.rotations = {k: np.array(v) for k, v in rotations.items()}
         self.active = np.array(active, bool)
         self.wrenches[~np.repeat(self.active, [e.size for e in self.effectors])] = 0.0
         self.frozen = {}
         self._freeze_all()
-        self.command = q_desired[7:].copy()
+        self.command = q_desired[7:] + self.offset
         self.dense.initialised = False      # cold start at the next step
         for _ in range(self.robot.control.init_iterations):
             self.init(q_desired)
