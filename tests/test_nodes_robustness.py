@@ -386,3 +386,24 @@ def test_the_robot_node_names_list_fields_with_brackets(robot, hub, prefix):
         finally:
             run.close()
             node.close()
+
+
+def test_the_state_gives_each_contact_the_frame_its_forces_are_in(robot):
+    """A foot's forces are in its sole frame, a hand's in its contact frame: the state's ``rotation``
+    must be that frame in the world (it was the identity for feet, so the UI drew a yawed foot's
+    force in world axes)."""
+    from controller.pipeline import ControlPipeline
+    from server.nodes.state import snapshot
+
+    pipeline = ControlPipeline(robot, "open_loop")
+    q = robot.q_default.copy()
+    yaw = 0.3                                                   # rad about z: the whole robot yawed
+    q[3:7] = [0.0, 0.0, np.sin(yaw / 2), np.cos(yaw / 2)]
+    pipeline.reset(q, ["left_foot", "right_foot", "left_hand"], {"left_hand": np.array([-1.0, 0.0, 0.0])})
+    snap = snapshot(pipeline, None, None, None, None)
+    rt = pipeline.retargeter
+    for foot in ("left_foot", "right_foot"):
+        R = snap["contacts"][foot]["rotation"]
+        np.testing.assert_allclose(R, rt.effector_pose(foot).rotation, atol=1e-12)
+        assert abs(np.arctan2(R[1, 0], R[0, 0]) - yaw) < 0.05       # rad: the sole is yawed, not the world
+    np.testing.assert_allclose(snap["contacts"]["left_hand"]["rotation"][:, 2], [-1.0, 0.0, 0.0], atol=1e-12)

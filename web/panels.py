@@ -25,7 +25,6 @@ PHASE_LABELS = {
     "enabling": "🟡 enabling: load ramping up",
     "enabled": "🟢 enabled",
     "disabling": "🟠 disabling: load ramping down",
-    "removed": "🔴 removed",
 }
 
 
@@ -82,7 +81,8 @@ class ContactPanel:
                             max=(1.0, 1.0, 1.0), step=0.1,
                             hint="surface normal toward the robot, world frame; 0 0 0 lets the controller choose")
                     self.push[name] = gui.add_slider(
-                        f"{label} push (N)", min=0.0, max=float(eff.normal_force_max), step=1.0, initial_value=0.0,
+                        f"{label} push (N)", min=float(eff.normal_force_min), max=float(eff.normal_force_max), step=1.0,
+                        initial_value=float(eff.normal_force_min),
                         hint="pushing mode: drive the normal force toward this value (enabled contacts)")
                     self.stop_push[name] = gui.add_button(f"Stop {label} pushing", color="gray")
                     self._wire(name)
@@ -125,7 +125,9 @@ class ContactPanel:
                 self.push[name].value = float(push)      # another browser or the HTTP API set it
             phase = (c or {}).get("phase", "disabled")
             self.enable[name].disabled = phase in ("enabling", "enabled")
-            self.disable[name].disabled = phase in ("disabled", "removed", "disabling")
+            self.disable[name].disabled = phase in ("disabled", "disabling")
+            pushable = phase in ("enabling", "enabled")      # what the backend accepts a push on
+            self.push[name].disabled = self.stop_push[name].disabled = not pushable
 
 
 class TargetPanel:

@@ -36,13 +36,16 @@ def snapshot(pipeline, measured: np.ndarray | None, joints: np.ndarray | None, t
     slices = robot.wrench_slices()
     for name, e in robot.effectors.items():
         s = rt.contacts[name]
+        target, desired = rt.target_pose(name), rt.effector_pose(name)
+        # the frame the forces are expressed in, in the world: a point contact's own frame, the sole
+        # (of the desired posture) for a plane contact, whose ContactState rotation is unused
+        frame = s.rotation if e.kind == "point" else desired.rotation
         contacts[name] = {"kind": e.kind, "phase": s.phase.value, "enabled": bool(s.in_contact),
                           "desired": rt.desired_wrench(name).copy(),
                           "measured": None if measured is None else measured[slices[name]].copy(),
                           "push_force": s.push_force,
                           "override": None if name not in rt.overrides else rt.overrides[name].copy(),
-                          "rotation": np.array(s.rotation)}
-        target, desired = rt.target_pose(name), rt.effector_pose(name)
+                          "rotation": np.array(frame)}
         effectors[name] = {"target": target.translation.copy(), "target_R": target.rotation.copy(),
                            "desired": desired.translation.copy(), "desired_R": desired.rotation.copy()}
     return {"contacts": contacts, "effectors": effectors, "q_desired": rt.state.q.copy(),
