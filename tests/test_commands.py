@@ -129,6 +129,7 @@ def test_output_velocity_and_acceleration_never_exceed_the_bounds(flt, seed):
     # the bounds are active (the test is aggressive enough to saturate them)
     assert np.abs(v).max() > 0.99 * V_LIN and np.abs(a).max() > 0.99 * A_LIN
     assert np.abs(alpha).max() > 0.99 * A_ANG
+    assert np.linalg.norm(w, axis=1).max() > 0.9 * V_ANG     # the rotation comes within 3 % of its bound
 
 
 def test_saturated_retargeting_keeps_the_reference_within_the_clamp_radius(flt):

@@ -38,13 +38,17 @@ def test_hysteresis_band_holds_then_relaxes_at_recovery_rate_and_never_exceeds_t
     steps = np.diff(history)
     np.testing.assert_allclose(steps[:100], 10.0 * DT, atol=1e-12)
     assert abs(history[999] - 81.0) < 1e-9                 # 61 + 1000 × 0.02 N·m
-    for _ in range(5000):
-        limit = a.update(np.array([50.0]), np.array([60.0]))
-    assert limit[0] == 100.0                               # capped at τmax, no overshoot
-    assert max(history) <= 100.0
+    later = [a.update(np.array([50.0]), np.array([60.0]))[0] for _ in range(5000)]
+    assert later[-1] == 100.0                              # capped at τmax ...
+    assert max(later) <= 100.0                             # ... at every tick: no overshoot
+    reached = later.index(100.0)
+    assert abs(reached - (100.0 - 81.0) / (10.0 * DT)) <= 1      # ticks: 10 N·m/s from 81 N·m, ≈ 950
 
 
 def test_vectorised_joints_are_independent():
     a = TorqueLimitAdaptation(np.array([100.0, 50.0]), 1.0, np.array([10.0, 5.0]), 10.0, DT)
     limit = a.update(np.array([120.0, 10.0]), np.array([30.0, 40.0]))
     np.testing.assert_array_equal(limit, [31.0, 50.0])
+    # then joint 2 clamps while joint 1 relaxes: each follows its own measurement
+    limit = a.update(np.array([10.0, 60.0]), np.array([35.0, 20.0]))
+    np.testing.assert_allclose(limit, [31.0 + 10.0 * DT, 21.0], atol=1e-12)
