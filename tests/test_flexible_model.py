@@ -61,6 +61,15 @@ def test_flexible_state_matches_the_simulated_standing_forces(setup):
     predicted_share = ctrl.wrenches[2] / (ctrl.wrenches[2] + ctrl.wrenches[8])
     measured_share = measured[2] / (measured[2] + measured[8])
     assert predicted_share == pytest.approx(measured_share, abs=0.01)
+    # totals: the model carries the whole weight, the sensors the weight above them
+    g = 9.81
+    assert ctrl.wrenches[2] + ctrl.wrenches[8] == pytest.approx(robot.total_mass * g, rel=1e-3)   # 885.6 N
+    assert measured[2] + measured[8] == pytest.approx(854.1, rel=0.01)                             # N
+    # and the moment split: each foot's CoP stays under it in both (the model's within 5 mm of MuJoCo's)
+    for f, t in ((2, 3), (8, 9)):
+        cop_model = np.array([-ctrl.wrenches[t + 1], ctrl.wrenches[t]]) / ctrl.wrenches[f]
+        cop_sim = np.array([-measured[t + 1], measured[t]]) / measured[f]
+        assert np.abs(cop_model - cop_sim).max() < 0.005                                          # m
 
 
 @pytest.mark.parametrize("case", list(CASES))
