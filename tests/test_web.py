@@ -278,11 +278,10 @@ def test_app_mirrors_the_bus_state_into_the_scene_and_panels(app, nodes, robot):
     assert wait_for(lambda: 'data-phase="enabled"' in app.contacts.phase_md["left_foot"].content), \
         app.contacts.phase_md["left_foot"].content
     assert 'data-phase="disabled"' in app.contacts.phase_md["left_hand"].content
-    # push sliders span what the backend accepts and are live only on an enabled contact
+    # push sliders span what the backend accepts
     for name, e in robot.effectors.items():
         slider = app.contacts.push[name]
         assert (slider.min, slider.max) == (e.normal_force_min, e.normal_force_max)
-    assert wait_for(lambda: app.contacts.push["left_hand"].disabled and not app.contacts.push["left_foot"].disabled)
     # the world arrives from P/robot/world
     assert wait_for(lambda: len(app.scene.world) == 1)
     # gizmos follow the state's targets; feet are locked (in contact), hands free

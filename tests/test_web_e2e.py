@@ -420,7 +420,7 @@ def test_browser_teleoperation_end_to_end(chromium, tmp_path):
                         "left_hand enabling on the bus")
                 # (it stays "enabling" until the retargeting loads it with its 10 N minimum: the push does)
 
-                # 5. the push slider: a click on its track at ~40 N of 0..150 N
+                # 5. the push slider: a click on its track at ~40 N of 10..150 N
                 row = label_row(page, "left hand push (N)")
                 value_box = row.locator("input[type=text]")
                 tries = iter(range(3))
@@ -428,7 +428,7 @@ def test_browser_teleoperation_end_to_end(chromium, tmp_path):
                 def click_slider():
                     row.scroll_into_view_if_needed()
                     box = row.locator(".mantine-Slider-root").bounding_box()
-                    frac = (40 + 5 * next(tries)) / 150     # a different value on a retry
+                    frac = (40 + 5 * next(tries) - 10) / 140     # a different value on a retry
                     page.mouse.click(box["x"] + box["width"] * frac, box["y"] + box["height"] / 2)
                     wait_for(lambda: float(value_box.input_value() or 0) > 5, DEADLINE, what="the slider's value")
 

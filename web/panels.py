@@ -126,8 +126,6 @@ class ContactPanel:
             phase = (c or {}).get("phase", "disabled")
             self.enable[name].disabled = phase in ("enabling", "enabled")
             self.disable[name].disabled = phase in ("disabled", "disabling")
-            pushable = phase in ("enabling", "enabled")      # what the backend accepts a push on
-            self.push[name].disabled = self.stop_push[name].disabled = not pushable
 
 
 class TargetPanel:
