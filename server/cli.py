@@ -201,8 +201,9 @@ def _add_live(sub: argparse._SubParsersAction) -> None:
     add_token_arguments(run)
     add_rerun_arguments(run, RERUN_GRPC_PORT, RERUN_WEB_PORT)
     run.add_argument("--no-restart", action="store_true", help="do not restart a node that dies")
-    run.add_argument("--realtime", choices=("fifo", "nice", "off"), default="fifo",
-                     help="scheduling of the hub, robot and control (default: SCHED_FIFO 10, else nice -10)")
+    run.add_argument("--realtime", choices=("auto", "fifo", "nice", "off"), default="auto",
+                     help="scheduling of the hub, robot and control: auto (default) is nice -10 on 2 cores or "
+                          "fewer, else SCHED_FIFO 10 (printed at start with its reason)")
     run.set_defaults(func=_live("run"))
 
     bus = sub.add_parser("bus", help="the bus hub alone: a Zenoh peer listening on loopback")

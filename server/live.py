@@ -69,6 +69,30 @@ def realtime_process(policy: str = "fifo") -> str:
     return "normal priority"
 
 
+#: ``seiko run --realtime auto`` (the default) on a machine of at most this many cores: ``nice``
+SMALL_MACHINE_CORES = 2
+AUTO_REASONS = {
+    "nice": ("{cores} CPU cores: nice -10, not SCHED_FIFO, so a browser on this machine still gets a core "
+             "(measured on 2 cores: docs/benchmarks.md, Live service)"),
+    "fifo": "{cores} CPU cores: SCHED_FIFO 10 leaves the others a core at least",
+}
+
+
+def choose_realtime(requested: str, cores: int | None = None) -> tuple[str, str]:
+    """The policy ``seiko run`` gives the hub, robot and control nodes, and why.
+
+    ``auto``: ``nice`` on machines of ``SMALL_MACHINE_CORES`` cores or fewer — SCHED_FIFO loop
+    processes there left a browser on the same machine without a CPU for minutes, while nice −10
+    still preempts ordinary jobs when a period starts — else ``fifo`` (the earlier default, kept where
+    it was not measured). ``fifo``, ``nice``, ``off``: as asked.
+    """
+    if requested != "auto":
+        return requested, f"--realtime {requested}"
+    cores = cores or len(os.sched_getaffinity(0))
+    policy = "nice" if cores <= SMALL_MACHINE_CORES else "fifo"
+    return policy, "auto: " + AUTO_REASONS[policy].format(cores=cores)
+
+
 def _scenario(name):
     if name is None:
         return None
@@ -301,6 +325,7 @@ def _supervise(args, token_file) -> int:
     from server.bus import Bus
     stop = stop_on_signals()
     endpoint = f"tcp/127.0.0.1:{args.bus_port}"
+    args.realtime, reason = choose_realtime(args.realtime)
     priority = realtime_process(args.realtime) if args.zenoh_config is None else None
     hub = Bus("bus", args.prefix, listen=[endpoint]) if args.zenoh_config is None else None
     if args.zenoh_config is not None:
@@ -317,6 +342,7 @@ def _supervise(args, token_file) -> int:
           + (f", scenario {args.scenario}" if args.scenario else "") + ")", flush=True)
     print(f"  bus     {endpoint or args.zenoh_config} (prefix {args.prefix}"
           + (f", hub {priority}" if priority else "") + ")", flush=True)
+    print(f"  realtime {args.realtime} for the hub, robot and control ({reason})", flush=True)
     print(f"  api     http://{host}:{args.api_port}/api   (OpenAPI: http://{host}:{args.api_port}/docs)", flush=True)
     if web_available() and not loopback(host):
         print(f"  web     http://127.0.0.1:{args.web_port}   ({web_refusal(args.web_port)})", flush=True)

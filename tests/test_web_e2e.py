@@ -47,7 +47,10 @@ from conftest import RERUN_ONCE
 ROOT = Path(__file__).resolve().parents[1]
 ARTIFACTS = ROOT / "test-artifacts"
 CHROMIUM = Path("/usr/bin/chromium")
-CHROME_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+# software WebGL (SwiftShader) for the 3D view; the page itself rastered and composited on the CPU
+# (SwiftShader for those too made the panel's five re-layouts a second cost frames the canvas needed)
+CHROME_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-gpu-rasterization",
+               "--disable-gpu-compositing", "--disable-quic", "--no-first-run",
                "--disable-background-networking", "--disable-component-update", "--disable-sync"]
 VIEW = {"width": 960, "height": 640}         # the interactive page (software WebGL: small is fast)
 README_VIEW = {"width": 1280, "height": 800}  # the second browser, which takes docs/ui.png
@@ -141,9 +144,12 @@ def chromium() -> Path:
 
 
 class Live:
-    """``seiko run`` as a subprocess on free loopback ports, its output collected on a thread."""
+    """``seiko run`` as a subprocess on free loopback ports, its output collected on a thread.
 
-    def __init__(self, tmp: Path):
+    ``realtime``: None runs the README's ``seiko run`` with its default real-time policy (the test);
+    ``"fifo"``, ``"nice"``, ``"off"`` add ``--realtime`` (``bench/bench_page_load.py``)."""
+
+    def __init__(self, tmp: Path, realtime: str | None = None):
         self.prefix = f"e2e{os.getpid()}"
         self.bus_port, api_port, self.web_port = free_port(), free_port(), free_port()
         scenario = tmp / "web_e2e.yaml"
@@ -152,9 +158,8 @@ class Live:
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "server.cli", "run", "--scenario", str(scenario), "--prefix", self.prefix,
              "--bus-port", str(self.bus_port), "--api-port", str(api_port), "--web-port", str(self.web_port),
-             "--recordings-dir", str(tmp / "recordings"), "--no-restart",
-             # normal priority: SCHED_FIFO robot and control nodes starve the browser on 2 cores
-             "--realtime", "off"],
+             "--recordings-dir", str(tmp / "recordings"), "--no-restart"]
+            + ([] if realtime is None else ["--realtime", realtime]),
             cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
             start_new_session=True)
         self.lines: list[str] = []
@@ -166,6 +171,14 @@ class Live:
 
     def output(self) -> str:
         return "\n".join(self.lines[-60:])
+
+    def policy(self) -> str | None:
+        """The real-time policy ``seiko run`` printed (its ``realtime`` line)."""
+        for line in self.lines:
+            m = re.match(r"\s*realtime\s+(.*)", line)
+            if m:
+                return m.group(1).strip()
+        return None
 
     def pid_of(self, node: str) -> int | None:
         for line in self.lines:
@@ -206,8 +219,9 @@ class Live:
 
 
 class BusReader:
-    """The test's own Zenoh client of the hub: the latest ``P/control/state`` and the nodes whose
-    liveliness token ``P/alive/<node>`` is present."""
+    """The test's own Zenoh client of the hub: the latest ``P/control/state`` and ``P/robot/status``,
+    the ``P/control/events`` with their arrival time, and the nodes whose liveliness token
+    ``P/alive/<node>`` is present."""
 
     def __init__(self, prefix: str, port: int):
         import zenoh
@@ -218,8 +232,12 @@ class BusReader:
         self.session = zenoh.open(make_config(connect=[f"tcp/127.0.0.1:{port}"]))
         self._lock = threading.Lock()
         self._state: dict | None = None
+        self._status: bytes | None = None
+        self.events: list[tuple[float, dict]] = []       # (monotonic s, event)
         self._alive: set[str] = set()
         self._subs = [self.session.declare_subscriber(self.keys.control_state, self._cb),
+                      self.session.declare_subscriber(self.keys.robot_status, self._status_cb),
+                      self.session.declare_subscriber(self.keys.control_events, self._event_cb),
                       self.session.liveliness().declare_subscriber(self.keys.alive_all, self._alive_cb,
                                                                    history=True)]
 
@@ -227,6 +245,26 @@ class BusReader:
         data = sample.payload.to_bytes()
         with self._lock:
             self._state = data
+
+    def _status_cb(self, sample) -> None:
+        data = sample.payload.to_bytes()
+        with self._lock:
+            self._status = data
+
+    def _event_cb(self, sample) -> None:
+        event = json.loads(sample.payload.to_bytes())
+        with self._lock:
+            self.events.append((time.monotonic(), event))
+
+    def status(self) -> dict | None:
+        with self._lock:
+            data = self._status
+        return None if data is None else json.loads(data)
+
+    def link_losses(self, since: float) -> int:
+        """How many "robot link lost" events the control node sent after ``since`` (monotonic s)."""
+        with self._lock:
+            return sum(1 for t, e in self.events if t >= since and str(e.get("text", "")).startswith("robot link lost"))
 
     def _alive_cb(self, sample) -> None:
         import zenoh
@@ -273,6 +311,21 @@ def screen_point(X, cam_pos, look_at, view=VIEW) -> tuple[float, float]:
     return w / 2 + (d @ r) / (z * t * w / h) * w / 2, h / 2 - (d @ u) / (z * t) * h / 2
 
 
+def hand_camera(hand) -> tuple:
+    """A close-up camera on the left hand at ``hand`` (m, world), the hand left of centre (the panel
+    floats on the right): (position, look-at)."""
+    return hand + [0.25, -0.80, 0.25], hand + [0.18, 0.0, 0.0]
+
+
+def launch(pw, chromium: Path = CHROMIUM):
+    """Chromium with a fresh ``--user-data-dir`` (Playwright passes it itself for a persistent context)."""
+    browser = pw.chromium.launch_persistent_context(
+        tempfile.mkdtemp(prefix="chromium-"), executable_path=str(chromium), headless=True,
+        args=CHROME_ARGS, viewport=VIEW)
+    browser.set_default_timeout(120_000)     # software WebGL on a busy 2-core machine is slow
+    return browser
+
+
 def load_rgb(path: Path) -> np.ndarray:
     from PIL import Image
     return np.asarray(Image.open(path).convert("RGB"), dtype=np.int32)
@@ -307,11 +360,48 @@ def open_page(browser, url: str, camera: tuple | None = None, view=VIEW):
     return page
 
 
+ROBOT_COUNTERS = ("ticks", "deadline_misses", "late_commands", "resyncs")
+
+
+def load_page(browser, live: Live, bus: BusReader, camera: tuple, shot: Path) -> tuple:
+    """Open the page and wait for the first control state shown (the left foot's contact phase)
+    and the robot drawn (:func:`wait_rendered`). Returns the page and what the load cost: seconds
+    from opening the page to each, and the robot node's counters over the load — its periods,
+    those whose step ended late, those stepped without the previous frame's command, schedule
+    restarts — and the control node's "robot link lost" events."""
+    before = bus.status() or {}
+    t_open = time.monotonic()
+    page = open_page(browser, live.url, camera)
+    page.locator('[data-effector="left_foot"][data-phase="enabled"]').wait_for()
+    t_state = time.monotonic()
+    close_notifications(page)
+    wait_rendered(page, shot, "a rendered robot")
+    t_drawn = time.monotonic()
+    after = bus.status() or {}
+    load = {"policy": live.policy(), "state_shown_s": round(t_state - t_open, 1),
+            "robot_drawn_s": round(t_drawn - t_open, 1), "link_losses": bus.link_losses(t_open),
+            **{k: after.get(k, 0) - before.get(k, 0) for k in ROBOT_COUNTERS}}
+    load["late_fraction"] = round(load["deadline_misses"] / max(load["ticks"], 1), 5)
+    return page, load
+
+
+def click_at(page, locator) -> None:
+    """A real mouse click at the centre of ``locator``, scrolled into view first. Not Playwright's
+    ``click()``: its actionability check waits for the element to keep its box over two animation
+    frames, and the panel re-lays out five times a second (its text changes), so under software
+    WebGL that wait took tens of seconds or never ended. A click that lands beside a moved element
+    has no effect on the bus, which the callers check (``attempt``)."""
+    locator.evaluate("e => e.scrollIntoView({block: 'center'})")
+    box = locator.bounding_box()
+    page.mouse.click(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
+
+
 def close_notifications(page) -> None:
-    """Close the open notifications (viser's "software WebGL" warning, command replies)."""
+    """Close the open notifications (viser's "software WebGL" warning, command replies): a click
+    event on each close button (no actionability wait: they slide in and out)."""
     for button in page.locator(".mantine-Notification-closeButton").all():
         try:
-            button.click(timeout=5000)
+            button.dispatch_event("click", timeout=5000)
         except Exception:   # noqa: BLE001 - it closed by itself
             pass
 
@@ -329,7 +419,7 @@ def wait_rendered(page, path: Path, what: str, style: str | None = None) -> tupl
         settled = len(shots) > 1 and shots[-2].shape == shots[-1].shape \
             and float(np.abs(shots[-1] - shots[-2]).mean()) < 3.0
         return std > 12 and colours > 500 and settled
-    wait_for(rendered, 2 * DEADLINE, period=1.0, what=what)
+    wait_for(rendered, 2 * DEADLINE, period=0.2, what=what)
     std, colours = image_stats(shots[-1])
     log(f"{path.name}: std {std:.1f}, {colours} colours ({len(shots)} screenshots)")
     return std, colours
@@ -369,20 +459,14 @@ def test_browser_teleoperation_end_to_end(chromium, tmp_path):
         wait_for(lambda: bus.effector("left_hand").get("target"), 120, what="P/control/state")
         hand0 = np.asarray(bus.effector("left_hand")["target"])
         desired0 = np.asarray(bus.effector("left_hand")["desired"])
-        # a close-up camera on the left hand, the hand left of centre (the panel floats on the right)
-        cam_pos = hand0 + [0.25, -0.80, 0.25]
-        look_at = hand0 + [0.18, 0.0, 0.0]
+        cam_pos, look_at = hand_camera(hand0)
         with sync_playwright() as pw:
-            # a fresh --user-data-dir (Playwright passes it itself for a persistent context)
-            browser = pw.chromium.launch_persistent_context(
-                tempfile.mkdtemp(prefix="chromium-"), executable_path=str(chromium), headless=True,
-                args=CHROME_ARGS, viewport=VIEW)
-            browser.set_default_timeout(120_000)     # software WebGL on a busy 2-core machine is slow
+            browser = launch(pw, chromium)
             try:
-                # 1. the page renders the robot
-                page = open_page(browser, live.url, (cam_pos, look_at))
-                close_notifications(page)
-                wait_rendered(page, ARTIFACTS / "web_e2e_loaded.png", "a rendered robot")
+                # 1. the page shows the state and renders the robot; what the load cost is recorded
+                page, load = load_page(browser, live, bus, (cam_pos, look_at), ARTIFACTS / "web_e2e_loaded.png")
+                (ARTIFACTS / "web_e2e_load.json").write_text(json.dumps(load, indent=1) + "\n", encoding="utf-8")
+                log(f"page load: {load}")
 
                 # 2. a real drag on the gizmo's world +x arrow (from wherever the target is now),
                 # grabbed a little further along the arrow on a retry
@@ -406,18 +490,17 @@ def test_browser_teleoperation_end_to_end(chromium, tmp_path):
                         "the dragged target on the bus")
                 wait_for(lambda: bus.effector("left_hand")["desired"][0] > desired0[0] + 0.02, DEADLINE,
                          what="the retargeted hand following the dragged target")
-                page.screenshot(path=ARTIFACTS / "web_e2e_dragged.png", timeout=120_000)
 
                 # 3. the number inputs bring the hand in front of the wall (contact sphere 3 cm)
                 goal = [WALL_X - 0.035, hand0[1], hand0[2]]
                 set_vector(page, "Target position (m)", goal)
-                attempt(lambda: page.get_by_role("button", name="Move target").click(),
+                attempt(lambda: click_at(page, page.get_by_role("button", name="Move target")),
                         lambda: np.linalg.norm(np.asarray(bus.effector("left_hand")["desired"]) - goal) < 0.02,
                         "the retargeted hand at the wall")
 
                 # 4. enable the left hand's contact from the GUI
                 set_vector(page, "left hand normal", [-1, 0, 0])
-                attempt(lambda: page.get_by_role("button", name="Enable left hand contact").click(),
+                attempt(lambda: click_at(page, page.get_by_role("button", name="Enable left hand contact")),
                         lambda: bus.contact("left_hand").get("phase") in ("enabling", "enabled"),
                         "left_hand enabling on the bus")
                 # (it stays "enabling" until the retargeting loads it with its 10 N minimum: the push does)
@@ -428,7 +511,7 @@ def test_browser_teleoperation_end_to_end(chromium, tmp_path):
                 tries = iter(range(3))
 
                 def click_slider():
-                    row.scroll_into_view_if_needed()
+                    row.evaluate("e => e.scrollIntoView({block: 'center'})")     # (see click_at)
                     box = row.locator(".mantine-Slider-root").bounding_box()
                     frac = (40 + 5 * next(tries) - 10) / 140     # a different value on a retry
                     page.mouse.click(box["x"] + box["width"] * frac, box["y"] + box["height"] / 2)
@@ -451,16 +534,16 @@ def test_browser_teleoperation_end_to_end(chromium, tmp_path):
                 fracs = iter((0.3, 0.4, 0.5))
 
                 def click_right():
-                    row_r.scroll_into_view_if_needed()
+                    row_r.evaluate("e => e.scrollIntoView({block: 'center'})")
                     box = row_r.locator(".mantine-Slider-root").bounding_box()
                     page.mouse.click(box["x"] + box["width"] * next(fracs), box["y"] + box["height"] / 2)
                 attempt(click_right, lambda: refused.count() > 0, "the refusal shown on the page")
                 log(f"shown: {refused.inner_text()!r} (data-field {refused.get_attribute('data-field')!r})")
-                page.screenshot(path=ARTIFACTS / "web_e2e_pushing.png", timeout=120_000)
 
                 # 6. a second browser sees the same state (the left hand enabled, pushing) and takes
                 # the UI's screenshot: the robot, its ghost, the force arrows, the panels and plots
-                other = open_page(browser, live.url, README_CAMERA, view=README_VIEW)
+                # (the README's size only when its image is updated: software WebGL fills every pixel)
+                other = open_page(browser, live.url, README_CAMERA, view=README_VIEW if UPDATE_UI_PNG else VIEW)
                 other.locator('[data-effector="left_hand"][data-phase="enabled"]').wait_for()
                 assert bus.contact("left_hand").get("phase") == "enabled"
                 assert (bus.contact("left_hand").get("force_desired") or [0, 0, 0])[2] > 15.0
@@ -482,7 +565,6 @@ def test_browser_teleoperation_end_to_end(chromium, tmp_path):
                 colour = page.locator('[data-node="control"]').evaluate("e => getComputedStyle(e).color")
                 assert colour == "rgb(214, 40, 40)", colour
                 log("the connection indicator is red")
-                page.screenshot(path=ARTIFACTS / "web_e2e_control_killed.png", timeout=120_000)
             except BaseException:
                 if page is not None:
                     try:
