@@ -296,8 +296,10 @@ def test_control_loss_makes_the_robot_hold_and_a_new_control_node_takes_over(own
 
 
 def test_robot_loss_stops_commanding_and_a_restart_recovers(own_stack, own_bus):
-    epoch = own_stack.wait_state(own_bus, standing)["epoch"]
+    # the events' subscriber first: a state received through a subscriber declared after it shows the
+    # hub routes it (the "robot link lost" event comes ≈ 60 ms after the kill, a young one could miss it)
     events = Collector(own_bus, own_bus.keys.control_events)
+    epoch = own_stack.wait_state(own_bus, standing)["epoch"]
     own_stack.stop("robot", signal.SIGKILL)
     t_kill = time.monotonic()
     lost = own_stack.wait_state(own_bus, lambda s: s["robot_link"] == "lost", timeout=2.0)

@@ -60,6 +60,7 @@ def test_seiko_run_starts_restarts_and_stops_everything(tmp_path):
         out = (tmp_path / "run.log").read_text()
         assert f"api     http://127.0.0.1:{api_port}/api" in out and f"bus     tcp/127.0.0.1:{bus_port}" in out
         assert re.search(r"web     (http://127\.0\.0\.1:\d+|not installed)", out)
+        assert "realtime off for the hub, robot and control (--realtime off)" in out
         viewer = f"http://127.0.0.1:{viewer_port}/?url=rerun%2Bhttp://127.0.0.1:{grpc_port}/proxy"
         assert f"rerun   {viewer}" in out
         LocalStack.wait_port(viewer_port, 30)                       # the recorder is alive before it serves
@@ -93,6 +94,15 @@ def test_seiko_run_starts_restarts_and_stops_everything(tmp_path):
     for pid in (int(p) for p in pids.values()):
         with pytest.raises(ProcessLookupError):
             os.kill(pid, 0)
+
+
+def test_the_default_realtime_policy_follows_the_core_count():
+    """``seiko run``'s default, ``auto``: nice on 2 cores or fewer (SCHED_FIFO starved a browser on
+    the same machine: docs/benchmarks.md, Live service), SCHED_FIFO above; an explicit policy stays."""
+    from server.live import choose_realtime
+    assert [choose_realtime("auto", n)[0] for n in (1, 2, 3, 8)] == ["nice", "nice", "fifo", "fifo"]
+    assert "2 CPU cores" in choose_realtime("auto", 2)[1]
+    assert all(choose_realtime(p, 2) == (p, f"--realtime {p}") for p in ("fifo", "nice", "off"))
 
 
 def test_the_fifo_path_gives_the_hub_sched_fifo_10_when_permitted(tmp_path):

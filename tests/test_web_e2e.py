@@ -44,6 +44,8 @@ import numpy as np
 import pytest
 from conftest import RERUN_ONCE
 
+from server.nodes.harness import Deadline
+
 ROOT = Path(__file__).resolve().parents[1]
 ARTIFACTS = ROOT / "test-artifacts"
 CHROMIUM = Path("/usr/bin/chromium")
@@ -95,11 +97,13 @@ def log(text: str) -> None:
 
 
 def poll(pred, timeout: float, period: float = 0.2) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
+    """Whether ``pred()`` became true within ``timeout`` s, stretched by the machine's measured stall
+    and load (:class:`server.nodes.harness.Deadline`)."""
+    deadline = Deadline(timeout)
+    while not deadline.expired():
         if pred():
             return True
-        time.sleep(period)
+        deadline.sleep(period)
     return bool(pred())
 
 
@@ -116,16 +120,18 @@ def attempt(action, check, what: str, tries: int = 3, timeout: float = DEADLINE)
 
 
 def wait_for(pred, timeout: float, period: float = 0.1, what: str = ""):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
+    """``pred()``'s first true value, waiting ``timeout`` s stretched by the measured stall and load
+    (:class:`server.nodes.harness.Deadline`; its message says how loaded the machine was)."""
+    deadline = Deadline(timeout)
+    while not deadline.expired():
         value = pred()
         if value:
             if what:
                 log(what)
             return value
-        time.sleep(period)
+        deadline.sleep(period)
     value = pred()
-    assert value, f"timed out after {timeout:.0f} s waiting for {what}"
+    assert value, f"timed out waiting for {what} ({deadline})"
     if what:
         log(what)
     return value
@@ -372,7 +378,7 @@ def load_page(browser, live: Live, bus: BusReader, camera: tuple, shot: Path) ->
     before = bus.status() or {}
     t_open = time.monotonic()
     page = open_page(browser, live.url, camera)
-    page.locator('[data-effector="left_foot"][data-phase="enabled"]').wait_for()
+    page.locator('[data-effector="left_foot"][data-phase="enabled"]').wait_for(state="attached")  # (folded)
     t_state = time.monotonic()
     close_notifications(page)
     wait_rendered(page, shot, "a rendered robot")
@@ -449,7 +455,14 @@ def test_browser_teleoperation_end_to_end(chromium, tmp_path):
     ARTIFACTS.mkdir(exist_ok=True)
     for stale in [*ARTIFACTS.glob("web_e2e_drag_missed_*.png"), ARTIFACTS / "web_e2e_failure.png"]:
         stale.unlink(missing_ok=True)          # a previous run's
-    live = Live(tmp_path)
+    # the README's `seiko run` (its default policy), unless that is SCHED_FIFO (more than 2 cores): no
+    # test but the FIFO-path one runs a real-time process, so then nice, and the log says so
+    from server.live import choose_realtime
+    default = choose_realtime("auto")
+    realtime = None if default[0] != "fifo" else "nice"
+    log(f"seiko run's default real-time policy here: {default[0]} ({default[1]}); running "
+        + ("it" if realtime is None else "--realtime nice instead"))
+    live = Live(tmp_path, realtime)
     bus = None
     page = None
     try:
