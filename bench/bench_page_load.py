@@ -44,6 +44,9 @@ def one_run(policy: str) -> dict:
             browser = e2e.launch(pw)
             try:
                 _, load = e2e.load_page(browser, live, bus, camera, tmp / "loaded.png")
+            except Exception as exc:   # noqa: BLE001 - a page that never loads is a result here
+                load = {"policy": (live.policy() or "?").split()[0], "failed": f"{type(exc).__name__}: "
+                        + str(exc).splitlines()[0][:160], "link_losses": bus.link_losses(0.0)}
             finally:
                 browser.close()
         return load

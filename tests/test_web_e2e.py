@@ -44,7 +44,7 @@ import numpy as np
 import pytest
 from conftest import RERUN_ONCE
 
-from server.nodes.harness import Deadline
+from server.nodes.harness import STRETCH, Deadline
 
 ROOT = Path(__file__).resolve().parents[1]
 ARTIFACTS = ROOT / "test-artifacts"
@@ -328,7 +328,8 @@ def launch(pw, chromium: Path = CHROMIUM):
     browser = pw.chromium.launch_persistent_context(
         tempfile.mkdtemp(prefix="chromium-"), executable_path=str(chromium), headless=True,
         args=CHROME_ARGS, viewport=VIEW)
-    browser.set_default_timeout(120_000)     # software WebGL on a busy 2-core machine is slow
+    # software WebGL on a busy 2-core machine is slow: 2 min, stretched by the load as a Deadline is
+    browser.set_default_timeout(120_000 * min(STRETCH, Deadline(1.0).overload()))
     return browser
 
 
@@ -384,7 +385,7 @@ def load_page(browser, live: Live, bus: BusReader, camera: tuple, shot: Path) ->
     wait_rendered(page, shot, "a rendered robot")
     t_drawn = time.monotonic()
     after = bus.status() or {}
-    load = {"policy": live.policy(), "state_shown_s": round(t_state - t_open, 1),
+    load = {"policy": (live.policy() or "?").split()[0], "state_shown_s": round(t_state - t_open, 1),
             "robot_drawn_s": round(t_drawn - t_open, 1), "link_losses": bus.link_losses(t_open),
             **{k: after.get(k, 0) - before.get(k, 0) for k in ROBOT_COUNTERS}}
     load["late_fraction"] = round(load["deadline_misses"] / max(load["ticks"], 1), 5)
@@ -412,18 +413,24 @@ def close_notifications(page) -> None:
             pass
 
 
+SCENE_PART = 0.55      # of the page's width, left of the floating panel (960 px view: it starts at 560 px)
+
+
 def wait_rendered(page, path: Path, what: str, style: str | None = None) -> tuple[float, int]:
     """Screenshot ``page`` to ``path`` until it is not blank — pixel standard deviation > 12 and more
-    than 500 distinct colours — and settled: the same as the previous screenshot within 3 grey
-    levels on average (the scene fades in, washed out, while it loads)."""
+    than 500 distinct colours — and settled: the 3D view (the left ``SCENE_PART`` of the width: the
+    panel floats on the right, and its clock, event log and plots change every screenshot) the same
+    as in the previous screenshot within 3 grey levels on average (the scene fades in, washed out,
+    while it loads)."""
     shots: list[np.ndarray] = []
 
     def rendered():
         page.screenshot(path=path, timeout=120_000, style=style)
         shots.append(load_rgb(path))
         std, colours = image_stats(shots[-1])
+        scene = slice(0, int(SCENE_PART * shots[-1].shape[1]))
         settled = len(shots) > 1 and shots[-2].shape == shots[-1].shape \
-            and float(np.abs(shots[-1] - shots[-2]).mean()) < 3.0
+            and float(np.abs(shots[-1][:, scene] - shots[-2][:, scene]).mean()) < 3.0
         return std > 12 and colours > 500 and settled
     wait_for(rendered, 2 * DEADLINE, period=0.2, what=what)
     std, colours = image_stats(shots[-1])
