@@ -59,7 +59,7 @@ def one_run(policy: str) -> dict:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--policies", nargs="+", default=["auto", "fifo", "nice", "off"],
-                   choices=("auto", "fifo", "nice", "off"))
+                   choices=("auto", "fifo", "pinned", "nice", "off"))
     p.add_argument("--runs", type=int, default=1, help="runs per policy (interleaved)")
     args = p.parse_args()
     out = {"machine": machine(), "stall_probe_before": stall_probe(), "runs": []}

@@ -201,7 +201,7 @@ def _add_live(sub: argparse._SubParsersAction) -> None:
     add_token_arguments(run)
     add_rerun_arguments(run, RERUN_GRPC_PORT, RERUN_WEB_PORT)
     run.add_argument("--no-restart", action="store_true", help="do not restart a node that dies")
-    run.add_argument("--realtime", choices=("auto", "fifo", "nice", "off"), default="auto",
+    run.add_argument("--realtime", choices=("auto", "fifo", "pinned", "nice", "off"), default="auto",
                      help="scheduling of the hub, robot and control: auto (default) is nice -10 on 2 cores or "
                           "fewer, else SCHED_FIFO 10 (printed at start with its reason)")
     run.set_defaults(func=_live("run"))
@@ -210,7 +210,7 @@ def _add_live(sub: argparse._SubParsersAction) -> None:
     bus.add_argument("--host", default="127.0.0.1")
     bus.add_argument("--port", type=int, default=DEFAULT_PORT)
     bus.add_argument("--prefix", default=DEFAULT_PREFIX)
-    bus.add_argument("--realtime", choices=("fifo", "nice", "off"), default="fifo",
+    bus.add_argument("--realtime", choices=("fifo", "pinned", "nice", "off"), default="fifo",
                      help="scheduling of the hub (it routes the 500 Hz streams; default SCHED_FIFO 10)")
     bus.set_defaults(func=_live("bus"))
 
@@ -230,7 +230,7 @@ def _add_live(sub: argparse._SubParsersAction) -> None:
                        help="wait up to MS ms into a period for the command answering the previous frame "
                             "(default 0.3)")
     for p in (robot, control):
-        p.add_argument("--realtime", choices=("fifo", "nice", "off"), default="fifo",
+        p.add_argument("--realtime", choices=("fifo", "pinned", "nice", "off"), default="fifo",
                        help="scheduling of the 500 Hz loop: SCHED_FIFO 10 (default; falls back to nice -10), "
                             "nice -10, or unchanged")
     recorder = node("recorder", "the recorder node (control state → .rrd)", scenario=False)

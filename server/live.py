@@ -50,14 +50,23 @@ def realtime_process(policy: str = "fifo") -> str:
 
     ``fifo``: ``SCHED_FIFO`` priority 10 (the node sleeps between periods, so it cannot starve the
     machine; Linux's RT throttling keeps 5 % for others anyway), falling back to ``nice`` −10, then
-    to nothing when not permitted; ``nice``; ``off``. Also a 0.5 ms GIL switch interval so a waking
-    loop thread waits less for the GIL. Returns what was obtained.
+    to nothing when not permitted; ``pinned``: the same on the last CPU core only (the process's
+    affinity; its children get every core back, :func:`child_setup`); ``nice``; ``off``. Also a
+    0.5 ms GIL switch interval so a waking loop thread waits less for the GIL. Returns what was
+    obtained.
     """
     sys.setswitchinterval(0.0005)
+    pinned = ""
+    if policy == "pinned":          # SCHED_FIFO on the last core only: the other cores stay for the rest
+        cores = sorted(os.sched_getaffinity(0))
+        if len(cores) > 1:
+            os.sched_setaffinity(0, {cores[-1]})
+            pinned = f" on core {cores[-1]}"
+        policy = "fifo"
     if policy == "fifo":
         try:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(RT_PRIORITY))
-            return f"SCHED_FIFO {RT_PRIORITY}"
+            return f"SCHED_FIFO {RT_PRIORITY}{pinned}"
         except (OSError, AttributeError):
             policy = "nice"
     if policy == "nice":
@@ -72,8 +81,8 @@ def realtime_process(policy: str = "fifo") -> str:
 #: ``seiko run --realtime auto`` (the default) on a machine of at most this many cores: ``nice``
 SMALL_MACHINE_CORES = 2
 AUTO_REASONS = {
-    "nice": ("{cores} CPU cores: nice -10, not SCHED_FIFO, so a browser on this machine still gets a core "
-             "(measured on 2 cores: docs/benchmarks.md, Live service)"),
+    "nice": ("{cores} CPU cores: nice -10, not SCHED_FIFO, which kept a browser on a 2-core machine off the CPU "
+             "(docs/benchmarks.md, Live service)"),
     "fifo": "{cores} CPU cores: SCHED_FIFO 10 leaves the others a core at least",
 }
 
@@ -263,6 +272,7 @@ def child_setup() -> None:
     try:
         os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
         os.setpriority(os.PRIO_PROCESS, 0, 0)
+        os.sched_setaffinity(0, range(os.cpu_count() or 1))     # a pinned hub's core is not theirs
     except (OSError, AttributeError):
         pass
     try:

@@ -102,7 +102,7 @@ def test_the_default_realtime_policy_follows_the_core_count():
     from server.live import choose_realtime
     assert [choose_realtime("auto", n)[0] for n in (1, 2, 3, 8)] == ["nice", "nice", "fifo", "fifo"]
     assert "2 CPU cores" in choose_realtime("auto", 2)[1]
-    assert all(choose_realtime(p, 2) == (p, f"--realtime {p}") for p in ("fifo", "nice", "off"))
+    assert all(choose_realtime(p, 2) == (p, f"--realtime {p}") for p in ("fifo", "pinned", "nice", "off"))
 
 
 def test_the_fifo_path_gives_the_hub_sched_fifo_10_when_permitted(tmp_path):
