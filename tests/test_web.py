@@ -324,6 +324,7 @@ def test_app_shows_every_reply(app, nodes):
 
 
 def test_gizmo_drag_sends_rate_limited_moves_composing_the_rotation(app, nodes):
+    import asyncio
     from types import SimpleNamespace
 
     from web.frames import mat_to_wxyz, xyzw_to_mat
@@ -339,6 +340,10 @@ def test_gizmo_drag_sends_rate_limited_moves_composing_the_rotation(app, nodes):
     def event(phase, position, R):
         return SimpleNamespace(client=object(), phase=phase,
                                target=SimpleNamespace(position=np.asarray(position), wxyz=mat_to_wxyz(R)))
+
+    def cb_sync(callback):                    # the callbacks are ``async def`` (viser awaits them in order)
+        return lambda ev: asyncio.run(callback(ev))
+    cb = cb_sync(cb)
     cb(event("start", p0, np.eye(3)))
     for i in range(20):                               # 20 updates within far less than 20 × 50 ms
         cb(event("update", p0 + [0.005 * i, 0, 0], np.eye(3)))
@@ -350,10 +355,50 @@ def test_gizmo_drag_sends_rate_limited_moves_composing_the_rotation(app, nodes):
     assert last["speed"] == pytest.approx(targets.speed)
     # a locked (in-contact) effector's gizmo sends nothing
     sent.clear()
-    cbf = targets.gizmos["left_foot"]._impl_aux.update_cb[0]
+    cbf = cb_sync(targets.gizmos["left_foot"]._impl_aux.update_cb[0])
     cbf(event("start", [0, 0, 0], np.eye(3)))
     cbf(event("end", [0.1, 0, 0], np.eye(3)))
     assert sent == []
+
+
+def test_gizmo_update_after_end_leaves_the_drag_ended(app, nodes):
+    """A late "update" (handled after the release) neither restarts the drag nor sends a move; the
+    gizmo follows the state's target again after HOLD and a new drag takes the rotation reference
+    from its own start. Events are viser's own TransformControlsEvent on the real handle, through
+    the callback viser registered."""
+    import asyncio
+    import inspect
+
+    import viser
+
+    from web import targets as targets_mod
+    targets = app.scene.targets
+    assert wait_for(lambda: targets.gizmos["left_hand"].visible and "left_hand" in targets._target_R)
+    sent = []
+    targets.send = lambda cmd, coalesce=None: sent.append(cmd)
+    handle = targets.gizmos["left_hand"]
+    cb = handle._impl_aux.update_cb[0]
+    assert inspect.iscoroutinefunction(cb)          # awaited on viser's loop: phases stay in order
+    client = next(iter(app.server.get_clients().values()), None) or object()
+
+    def fire(phase):
+        asyncio.run(cb(viser.TransformControlsEvent(client=client, client_id=0, target=handle, phase=phase)))
+    fire("start")
+    assert targets._dragging["left_hand"]
+    fire("end")
+    n = len(sent)
+    assert n >= 1 and not targets._dragging["left_hand"]
+    fire("update")                                  # late: after the release
+    assert not targets._dragging["left_hand"], "a late update restarted the drag"
+    assert "left_hand" not in targets._drag_start
+    assert len(sent) == n, "a late update sent a move"
+    fire("end")                                     # a duplicate end is harmless too
+    assert not targets._dragging["left_hand"] and len(sent) == n
+    # once the hold has passed, the gizmo follows the state's target again
+    targets._last_user["left_hand"] -= targets_mod.HOLD + 0.1
+    p_target = np.asarray(nodes.state["effectors"]["left_hand"]["target"])
+    handle.position = p_target + [0.2, 0.0, 0.0]
+    assert wait_for(lambda: np.allclose(handle.position, p_target, atol=1e-4)), handle.position
 
 
 # --- viser's message buffers, woken from other threads ---------------------------------------------

@@ -64,31 +64,42 @@ class TargetGizmos:
             self.locked[name] = False
             self.saturated[name] = False
 
-    # --- user input (viser thread pool): no blocking, only queueing ---------------------------------
+    # --- user input (viser's event loop): no blocking, only queueing ---------------------------------
     def _on_update_cb(self, name: str):
-        def cb(event: viser.TransformControlsEvent) -> None:
+        # ``async def``: viser awaits it on its event loop, so the phases of one drag arrive in the
+        # order the browser sent them (a ``def`` callback runs in a thread pool, out of order).
+        async def cb(event: viser.TransformControlsEvent) -> None:
             if event.client is None:
                 return
-            phase = getattr(event, "phase", "update")
-            now = time.monotonic()
-            with self._lock:
-                self._last_user[name] = now
-                R_g = xyzw_to_mat(wxyz_to_xyzw(event.target.wxyz))
-                if phase == "start" or name not in self._drag_start:
-                    self._dragging[name] = True
-                    self._drag_start[name] = (R_g, self._target_R.get(name, np.eye(3)))
-                R_g0, R_t0 = self._drag_start[name]
-                if phase == "end":
-                    self._dragging[name] = False
-                    self._drag_start.pop(name, None)
-                if self.locked[name]:
-                    return
-                due = phase == "end" or now - self._last_sent[name] >= MIN_PERIOD
-                if due:
-                    self._last_sent[name] = now
-            if due:
-                self._send_move(name, event.target.position, R_g @ R_g0.T @ R_t0)
+            self.drag_event(name, event.phase, event.target.position, event.target.wxyz)
         return cb
+
+    def drag_event(self, name: str, phase: str, position, wxyz) -> None:
+        """One phase (``"start"``, ``"update"``, ``"end"``) of a gizmo drag, pose in the world frame
+        (``position`` m, ``wxyz`` viser's quaternion order). Only ``"start"`` begins a drag; an
+        ``"update"`` or ``"end"`` outside a drag (a late message after the release) changes nothing."""
+        now = time.monotonic()
+        R_g = xyzw_to_mat(wxyz_to_xyzw(wxyz))
+        with self._lock:
+            self._last_user[name] = now
+            if phase == "start":
+                self._dragging[name] = True
+                self._drag_start[name] = (R_g, self._target_R.get(name, np.eye(3)))
+            start = self._drag_start.get(name)
+            if start is None:                        # not dragging: a late update or a second end
+                self._dragging[name] = False
+                return
+            if phase == "end":
+                self._dragging[name] = False
+                del self._drag_start[name]
+            if self.locked[name]:
+                return
+            due = phase == "end" or now - self._last_sent[name] >= MIN_PERIOD
+            if due:
+                self._last_sent[name] = now
+        if due:
+            R_g0, R_t0 = start
+            self._send_move(name, position, R_g @ R_g0.T @ R_t0)
 
     def _send_move(self, name: str, position, R_goal: np.ndarray | None) -> None:
         self.moves_sent += 1
