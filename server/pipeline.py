@@ -171,7 +171,13 @@ class CommandDispatcher:
         return len(self.timeline) - self.next
 
     def apply(self, t: float, event) -> str | None:
-        rt, a, kind = self.retargeter, event.action, event.kind
+        """Apply a scenario event at ``t`` (s)."""
+        return self.apply_action(t, event.kind, event.action)
+
+    def apply_action(self, t: float, kind: str, a) -> str | None:
+        """Apply one action (``kind`` one of the scenario actions; ``a`` its model, or the forces
+        mapping of ``override_force``) at ``t`` (s) through the Retargeter's operator API."""
+        rt = self.retargeter
         if kind == "move":
             rt.move(a.effector, position=a.position, delta=a.delta, orientation=a.orientation, speed=a.speed,
                     angular_speed=a.angular_speed)

@@ -23,10 +23,9 @@ from controller.dense_qp import SLOW_SOLVE_ITERATIONS
 from controller.errors import SensorError
 from controller.estimation import WrenchEstimator, check_measurements
 from controller.robot import place_on_floor
-from server.pipeline import CommandDispatcher, KinematicPlant, Pipeline, SimPlant, describe
+from server.pipeline import KinematicPlant, SimPlant
 from server.scenario import RobotInfo, Scenario, ScenarioError, check_scenario, load_scenario
-
-MAX_LISTED = 20       # failures listed individually in the metrics (the count is always complete)
+from server.session import ControlSession
 
 
 class ScenarioRunner:
@@ -52,17 +51,16 @@ class ScenarioRunner:
                 raise ScenarioError(errors, self.scenario.source)
         self.mode = controller or self.scenario.controller
         self.physics = self.mode != "kinematic"
-        self.pipeline = Pipeline(self.robot, self.mode, self.physics)
+        self.plant = SimPlant(self.robot, self.scenario) if self.physics else KinematicPlant()
+        self.session = ControlSession(self.robot, self.mode, self.scenario, physics=self.physics, plant=self.plant,
+                                      log=self._session_log, every_fault=True)
+        self.pipeline = self.session.pipeline
         self.retargeter = self.pipeline.retargeter
         self.pipeline.control.torque_limits_enabled = gains.torque_limits
-        init = self.scenario.initial
         self.q_initial = initial_posture(self.robot, self.scenario)
-        self.plant = SimPlant(self.robot, self.scenario) if self.physics else KinematicPlant()
         if self.physics:
             self.plant.reset(self.q_initial)
-        self.pipeline.reset(self.q_initial, list(init.contacts),
-                            {k: np.asarray(v, float) for k, v in init.normals.items()})
-        self.commands = CommandDispatcher(self.scenario, self.retargeter, self.pipeline, self.plant)
+        self.session.reset(self.q_initial)
         self.record_path = Path(record_path) if record_path is not None else None
         self.meshes = meshes
         self.recorder = None
@@ -72,17 +70,27 @@ class ScenarioRunner:
         self.last_output = None
         self.rejected: list[dict] = []
         self.ignored: list[dict] = []
-        self.phase_changes: list[dict] = []
+        self.phase_changes = self.session.phase_changes
         self.notes: list[str] = []
-        self.failures = 0
-        self.failure_list: list[dict] = []
+        self.failure_list = self.session.failure_list
         self.events_applied = 0
-        self._phases = {n: s.phase for n, s in self.retargeter.contacts.items()}
         self._timing, self._iterations = np.zeros(0), np.zeros(0, dtype=int)
         self.window = 2.0                # s, window of the force-tracking metrics
         self._meter = WrenchEstimator(self.robot)   # measured wrenches in the contact frames, for the logs
-        self.controller_faults = 0
         self._ran = False
+
+    @property
+    def commands(self):
+        """The scenario timeline (:class:`server.pipeline.CommandDispatcher`)."""
+        return self.session.commands
+
+    @property
+    def controller_faults(self) -> int:
+        return self.session.controller_faults
+
+    @property
+    def failures(self) -> int:
+        return self.session.solver_failures
 
     # --- the loop ---------------------------------------------------------------------------
     def run(self, duration: float | None = None,
@@ -128,10 +136,9 @@ class ScenarioRunner:
 
     def _tick(self, k: int, dt: float, on_tick) -> None:
         t = k * dt
-        for index, event in self.commands.due(t):
-            self._apply(t, index, event)
-        self.commands.renew_streams(t)
-        out = self.pipeline.step(self.plant.measurement)
+        for index, event, outcome in self.session.apply_due(t):
+            self._count(t, index, event, outcome)
+        out = self.session.step(self.plant.measurement, (k + 1) * dt)
         self.plant.step(out)
         self.tick, self.time = k + 1, (k + 1) * dt
         self.last_output, self.last_report = out, out.report
@@ -152,15 +159,6 @@ class ScenarioRunner:
             self.base_height[k] = sim.base_height
         else:
             self.base_height[k] = self.retargeter.state.q[2]
-        if not out.controller_ok:
-            self.controller_faults += 1
-            self._log(f"controller fault (last command held): {out.controller_error}", "ERROR")
-        if not out.report.ok:
-            self.failures += 1
-            if len(self.failure_list) < MAX_LISTED:
-                self.failure_list.append({"time": self.time, "status": out.report.status, "error": out.report.error})
-            self._log(f"solver failure: {out.report.error}", "ERROR")
-        self._track_phases()
         if self.recorder is not None:
             if truth is not None:
                 self.recorder.log_retargeter(self.time, self.retargeter, out.retargeting_ms,
@@ -173,29 +171,15 @@ class ScenarioRunner:
         if on_tick is not None:
             on_tick(self)
 
-    def _apply(self, t: float, index: int, event) -> None:
-        text = describe(event)
-        try:
-            note = self.commands.apply(t, event)
-        except CommandError as err:
-            self.rejected.append({"time": t, "event": index, "kind": event.kind, "field": err.field,
-                                  "message": str(err)})
-            self._log(f"events[{index}] rejected: {text}: {err}", "WARN", t)
-            return
-        if note is not None:
-            self.ignored.append({"time": t, "event": index, "kind": event.kind, "note": note})
-            self._log(f"events[{index}] ignored: {note}", "WARN", t)
-            return
-        self.events_applied += 1
-        self._log(f"events[{index}]: {text}", "INFO", t)
-
-    def _track_phases(self) -> None:
-        for name, s in self.retargeter.contacts.items():
-            if s.phase is not self._phases[name]:
-                self.phase_changes.append({"time": self.time, "effector": name,
-                                           "from": self._phases[name].value, "to": s.phase.value})
-                self._log(f"{name}: {self._phases[name].value} → {s.phase.value}")
-                self._phases[name] = s.phase
+    def _count(self, t: float, index: int, event, outcome) -> None:
+        """Record the outcome of a scenario event (the session has logged it)."""
+        if isinstance(outcome, CommandError):
+            self.rejected.append({"time": t, "event": index, "kind": event.kind, "field": outcome.field,
+                                  "message": str(outcome)})
+        elif outcome is not None:
+            self.ignored.append({"time": t, "event": index, "kind": event.kind, "note": outcome})
+        else:
+            self.events_applied += 1
 
     def _truth(self):
         return self.plant.sim.ground_truth()
@@ -203,6 +187,9 @@ class ScenarioRunner:
     def _log(self, text: str, level: str = "INFO", t: float | None = None) -> None:
         if self.recorder is not None:
             self.recorder.text("events", self.time if t is None else t, text, level)
+
+    def _session_log(self, level: str, text: str, t: float) -> None:
+        self._log(text, level, t)
 
     def _note_static(self) -> None:
         if not self.physics:

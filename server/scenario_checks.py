@@ -149,35 +149,52 @@ def check_scenario(scn: Scenario, info: RobotInfo) -> list[tuple[str, str]]:
         where = f"events[{i}]"
         if ev.at > scn.duration + 1e-12:
             errors.append((f"{where}.at", f"{ev.at} s is after the end of the scenario (duration {scn.duration} s)"))
-        a, kind = ev.action, ev.kind
-        if kind in ("move", "velocity") and effector(a.effector, f"{where}.{kind}.effector"):
-            if a.effector in enabled:
-                errors.append((f"{where}.{kind}.effector",
-                               f"{a.effector} is in contact at t = {ev.at} s; disable it before moving it"))
-            speed, turn = ((a.speed, a.angular_speed) if kind == "move"
-                           else (float(np.linalg.norm(a.linear)), float(np.linalg.norm(a.angular))))
-            if speed > info.max_speed + 1e-12:
-                key = "speed" if kind == "move" else "linear"
-                errors.append((f"{where}.{kind}.{key}", f"{speed} m/s is above the limit {info.max_speed} m/s"))
-            if turn > info.max_angular_speed + 1e-12:
-                key = "angular_speed" if kind == "move" else "angular"
-                errors.append((f"{where}.{kind}.{key}",
-                               f"{turn} rad/s is above the limit {info.max_angular_speed} rad/s"))
-        elif kind == "contact" and effector(a.effector, f"{where}.contact.effector"):
-            if a.normal is not None and effs[a.effector].kind != "point":
-                errors.append((f"{where}.contact.normal",
-                               f"{a.effector} is a plane contact: its normal is its frame z"))
-            (enabled.add if a.enabled else enabled.discard)(a.effector)
-        elif kind == "push" and effector(a.effector, f"{where}.push.effector") and a.normal_force is not None:
-            if a.effector not in enabled:
-                errors.append((f"{where}.push.effector",
-                               f"{a.effector} is not an enabled contact at t = {ev.at} s (enable it first)"))
-            lo, hi = effs[a.effector].normal_force
-            if not lo <= a.normal_force <= hi:
-                errors.append((f"{where}.push.normal_force",
-                               f"{a.normal_force} N is outside {a.effector}'s bounds [{lo}, {hi}] N"))
-        elif kind == "override_force":
-            for name in a:
-                if effector(name, f"{where}.override_force.{name}") and name not in enabled:
-                    errors.append((f"{where}.override_force.{name}", f"{name} is not in contact at t = {ev.at} s"))
+        errors += [(f"{where}.{f}", m) for f, m, _ in check_action(ev.kind, ev.action, info, enabled,
+                                                                    f" at t = {ev.at} s")]
+        if ev.kind == "contact" and ev.action.effector in effs:
+            (enabled.add if ev.action.enabled else enabled.discard)(ev.action.effector)
+    return errors
+
+
+def check_action(kind: str, a, info: RobotInfo, enabled: set[str], when: str = "") -> list[tuple[str, str, bool]]:
+    """The robot rules for one action (a scenario event's or a live command's) given the effectors in
+    contact (``enabled``). Returns ``(field, message, refused)`` triples, ``field`` relative to the
+    action (``push.normal_force``); ``refused`` is True when the error is a conflict with the contact
+    state (the same action could pass in another state), False when no state would allow it.
+    ``when`` is appended to the state messages (`` at t = 2.0 s`` in a scenario)."""
+    errors: list[tuple[str, str, bool]] = []
+    effs = info.effectors
+
+    def effector(name: str, field: str) -> bool:
+        if name not in effs:
+            errors.append((field, f"unknown effector {name!r}; known: {', '.join(effs)}", False))
+            return False
+        return True
+
+    if kind in ("move", "velocity") and effector(a.effector, f"{kind}.effector"):
+        if a.effector in enabled:
+            errors.append((f"{kind}.effector", f"{a.effector} is in contact{when}; disable it before moving it",
+                           True))
+        speed, turn = ((a.speed, a.angular_speed) if kind == "move"
+                       else (float(np.linalg.norm(a.linear)), float(np.linalg.norm(a.angular))))
+        if speed > info.max_speed + 1e-12:
+            key = "speed" if kind == "move" else "linear"
+            errors.append((f"{kind}.{key}", f"{speed} m/s is above the limit {info.max_speed} m/s", False))
+        if turn > info.max_angular_speed + 1e-12:
+            key = "angular_speed" if kind == "move" else "angular"
+            errors.append((f"{kind}.{key}", f"{turn} rad/s is above the limit {info.max_angular_speed} rad/s", False))
+    elif kind == "contact" and effector(a.effector, "contact.effector"):
+        if a.normal is not None and effs[a.effector].kind != "point":
+            errors.append(("contact.normal", f"{a.effector} is a plane contact: its normal is its frame z", False))
+    elif kind == "push" and effector(a.effector, "push.effector") and a.normal_force is not None:
+        if a.effector not in enabled:
+            errors.append(("push.effector", f"{a.effector} is not an enabled contact{when} (enable it first)", True))
+        lo, hi = effs[a.effector].normal_force
+        if not lo <= a.normal_force <= hi:
+            errors.append(("push.normal_force", f"{a.normal_force} N is outside {a.effector}'s bounds [{lo}, {hi}] N",
+                           False))
+    elif kind == "override_force":
+        for name in a:
+            if effector(name, f"override_force.{name}") and name not in enabled:
+                errors.append((f"override_force.{name}", f"{name} is not in contact{when}", True))
     return errors

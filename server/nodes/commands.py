@@ -4,10 +4,11 @@ A command is one JSON object ``{"type": ..., <the fields of the scenario event>}
 
 1. the pydantic model of that event (:mod:`server.scenario`: ``Move``, ``Velocity``, ``Contact``,
    ``Push``, ``ControllerSwitch``, ``sim.spec.Disturbance``), extra keys forbidden, finite numbers;
-2. :func:`server.scenario.check_scenario` on a one-event scenario whose initial contacts are the
-   live ones — the same robot rules as a scenario file (effector names, speed limits, push bounds,
-   no move of a contact, no push on a free effector);
-3. the Retargeter's own checks when :class:`server.pipeline.CommandDispatcher` applies it.
+2. :func:`check_rules` — :func:`server.scenario_checks.check_action`, the robot rules of a scenario
+   event (effector names, speed limits, push bounds, no move of a contact, no push on a free
+   effector), against the contacts in contact now; then :class:`server.session.ControlSession`
+   applies it directly to the Retargeter (whose operator API keeps its own argument checks, as a
+   library must).
 
 A failure is a :class:`CommandRejected` naming the field (``push.normal_force``) and its ``kind``:
 ``invalid`` (the command breaks a rule whatever the state: HTTP 422), ``refused`` (it conflicts
@@ -21,22 +22,9 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, field_validator
 
-from controller.errors import CommandError
 from server.protocol import protocol_ok
-from server.scenario import (
-    Contact,
-    ControllerSwitch,
-    Event,
-    Initial,
-    Move,
-    Positive,
-    Push,
-    RobotInfo,
-    Scenario,
-    Vec3,
-    Velocity,
-    check_scenario,
-)
+from server.scenario import Contact, ControllerSwitch, Event, Move, Positive, Push, RobotInfo, Vec3, Velocity
+from server.scenario_checks import check_action
 from sim.spec import Disturbance
 
 VELOCITY_DURATION = 0.2        # s, default life of a streamed twist (the Retargeter's velocity timeout)
@@ -180,43 +168,30 @@ def as_event(cmd: BaseModel) -> Event:
     return Event(at=0.0, **{cmd.type: cmd})
 
 
-def _scenario_errors(event: Event, info: RobotInfo, enabled: set[str]) -> list[tuple[str, str]]:
-    scn = Scenario(name="live", duration=1.0, initial=Initial(contacts=sorted(enabled)), events=[event])
-    out = []
-    for field, message in check_scenario(scn, info):
-        if field.startswith("initial"):
-            continue                     # the live contact set is not the command's business
-        out.append((field.removeprefix("events[0]."), message.replace(" at t = 0.0 s", "")))
-    return out
-
-
 def check_rules(cmd: BaseModel, info: RobotInfo, enabled: set[str]) -> None:
-    """The scenario rules for a command given the contacts in contact now (``enabled``).
+    """The robot rules for a command given the effectors in contact now (``enabled``), checked once
+    (:func:`server.scenario_checks.check_action`, the rules of a scenario event).
 
     Raises :class:`CommandRejected`: ``invalid`` for what no state would allow (an unknown effector,
-    a speed above the limit, a force outside the bounds), ``refused`` for a conflict with the state.
+    a speed above the limit, a force outside the bounds), ``refused`` for a conflict with the state;
+    an ``invalid`` error is reported before a ``refused`` one.
     """
     if cmd.type == "controller" and cmd.mode not in LIVE_MODES:
         raise CommandRejected("controller.mode", f"{cmd.mode!r} is the robot-less mode of the scenario runner; "
                                                  f"the live service runs one of {', '.join(LIVE_MODES)}")
     if cmd.type not in RETARGETER_TYPES or cmd.type == "controller":
         return
-    event = as_event(cmd)
-    supports = {n for n, e in info.effectors.items() if e.support}
-    if cmd.type in ("move", "velocity"):
-        favourable = supports - {cmd.effector}
-    elif cmd.type == "push":
-        favourable = supports | {cmd.effector}
-    elif cmd.type == "override_force":
-        favourable = supports | set(cmd.forces)
-    else:
-        favourable = supports
-    static = _scenario_errors(event, info, favourable & set(info.effectors))
-    if static:
-        raise CommandRejected(*static[0], kind="invalid")
-    live = _scenario_errors(event, info, enabled)
-    if live:
-        raise CommandRejected(*live[0], kind="refused")
+    errors = check_action(cmd.type, command_action(cmd), info, enabled)
+    errors.sort(key=lambda e: e[2])                  # invalid (False) first
+    if errors:
+        field, message, refused = errors[0]
+        raise CommandRejected(field, message, "refused" if refused else "invalid")
+
+
+def command_action(cmd: BaseModel):
+    """The action a retargeter command carries: the command itself (a ``Move`` …), or the
+    ``forces`` mapping of an ``override_force``."""
+    return dict(cmd.forces) if cmd.type == "override_force" else cmd
 
 
 def describe(cmd: BaseModel) -> str:
@@ -225,23 +200,12 @@ def describe(cmd: BaseModel) -> str:
     return f"{cmd.type} " + " ".join(f"{k}={v}" for k, v in fields.items())
 
 
-class ModeSwitch:
-    """What the dispatcher calls for a ``controller`` event: the pipeline's ``set_mode``."""
+class QueuedDisturbances:
+    """The live node's plant for a scenario ``disturbance``: queued for the robot node (the node's
+    forwarder thread sends it, so that the loop never waits for the robot's reply)."""
 
-    def __init__(self, node):
-        self.node = node
-
-    def switch(self, mode: str) -> None:
-        if mode not in LIVE_MODES:
-            raise CommandError("controller.mode", f"{mode!r} is not a live mode ({', '.join(LIVE_MODES)})")
-        self.node.pipeline.set_mode(mode)
-
-
-class RobotPlant:
-    """What the dispatcher calls for a scenario ``disturbance``: queued for the robot node."""
-
-    def __init__(self, node):
-        self.node = node
+    def __init__(self, outbox):
+        self.outbox = outbox
 
     def disturb(self, d, t: float) -> None:
-        self.node.outbox.put({"type": "disturbance", **d.model_dump(mode="json")})
+        self.outbox.put({"type": "disturbance", **d.model_dump(mode="json")})

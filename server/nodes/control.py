@@ -1,16 +1,15 @@
-"""The control node: ``ControlPipeline.tick`` on every sensor frame of the robot node, on the bus.
+"""The control node: a :class:`server.session.ControlSession` ticked on every sensor frame of the
+robot node, on the bus.
 
 Threads (the GIL is shared, so each one stays short):
 
-- **loop**: blocks on ``P/robot/sensors`` (``RingChannel(1)``: a late tick skips to the newest
-  frame), applies the due scenario events, calls ``ControlPipeline.tick`` (the step code of the
-  lockstep runner, unchanged) and publishes the command frame answering that sensor frame;
-- **publisher**: every 10 ms checks the robot link (no frame for 50 ms → ``robot_link: lost``, no
-  command is sent because nothing is ticked, and an event); every 20 ms, and right after an accepted
-  command, publishes ``P/control/state`` — the 50 Hz ones built just after a tick has sent its
-  command, in the idle rest of the period (≈ 0.3 ms of JSON work that holds the GIL); flushes
-  ``P/control/events``;
-- **commands**: answers ``P/control/command`` (validate, apply under the lock, reply);
+- **loop** (this module): blocks on ``P/robot/sensors`` (``RingChannel(1)``: a late tick skips to
+  the newest frame), applies the due scenario events, steps the session (the tick of the lockstep
+  runner) and publishes the command frame answering that sensor frame;
+- **publisher** (:mod:`server.nodes.control_publisher`): the robot-link watch, ``P/control/state``
+  and ``P/control/events``;
+- **commands** (:mod:`server.nodes.control_commands`): answers ``P/control/command`` (validate
+  once, apply under the lock, reply) and ``P/control/stats``;
 - **forwarder**: sends scenario disturbances to the robot node without blocking the loop.
 
 Start: the pipeline starts at the scenario's initial posture (``server.runner.initial_posture``, the
@@ -42,44 +41,31 @@ from collections import deque
 import numpy as np
 import zenoh
 
-from controller.errors import CommandError, SensorError
-from controller.estimation import Measurements, check_measurements
-from controller.pipeline import ControlPipeline
+from controller.estimation import Measurements
 from controller.robot import place_on_floor
-from server.bus import Bus, Latest, query_json, serve_queries
-from server.nodes.commands import (
-    LIVE_MODES,
-    CommandRejected,
-    ModeSwitch,
-    RobotPlant,
-    as_event,
-    check_rules,
-    describe,
-    parse_command,
-)
-from server.nodes.state import STATS_WINDOW, Timing, message, snapshot
-from server.pipeline import CommandDispatcher
+from server.bus import Bus, Latest, serve_queries
+from server.nodes.commands import LIVE_MODES, QueuedDisturbances
+from server.nodes.control_commands import CommandService
+from server.nodes.control_publisher import StatePublisher
+from server.nodes.state import Timing
 from server.protocol import (
     COMMAND_MAGIC,
     FLAG_FELL,
     LINK_TIMEOUT_S,
-    PROTOCOL,
     SENSOR_MAGIC,
-    STATE_RATE_HZ,
     FrameError,
     FrameWriter,
     SensorLayout,
-    error_reply,
-    ok_reply,
     read_frame,
 )
 from server.runner import initial_posture
-from server.scenario import RobotInfo, Scenario, ScenarioError, list_scenarios, load_scenario
+from server.scenario import Scenario
+from server.session import ControlSession
 
 ERROR_EVENT_EVERY_S = 1.0     # s, at most one ERROR event per second for a run of failing ticks or initialisations
 
 
-class ControlNode:
+class ControlNode(CommandService, StatePublisher):
     """Estimation, retargeting and controller on the bus. ``run(stop)`` until the event is set."""
 
     def __init__(self, bus: Bus, robot, *, mode: str = "seiko", scenario: Scenario | None = None,
@@ -87,20 +73,17 @@ class ControlNode:
         if mode not in LIVE_MODES:
             raise ValueError(f"mode: {mode!r} is not one of {', '.join(LIVE_MODES)}")
         self.bus, self.robot, self.keys = bus, robot, bus.keys
-        self.info = RobotInfo.from_robot(robot)
         self.scenario = scenario or Scenario(name="live", duration=1e9)
         self.link_timeout = link_timeout
-        self.pipeline = ControlPipeline(robot, mode)
-        self._reset_pipeline(initial_posture(robot, self.scenario))
-        self.retargeting_ms = 0.0
-        step = self.pipeline.retargeter.step
-
-        def timed_step(admittance=None):              # time the retargeting inside tick()
-            t0 = time.perf_counter()
-            report = step(admittance)
-            self.retargeting_ms = (time.perf_counter() - t0) * 1e3
-            return report
-        self.pipeline.retargeter.step = timed_step
+        self.outbox: queue.Queue = queue.Queue()
+        self.events: deque = deque(maxlen=200)
+        self.wake = threading.Event()
+        self.session = ControlSession(robot, mode, self.scenario, plant=QueuedDisturbances(self.outbox),
+                                      log=lambda level, text, t: self._event(level, text))
+        self.session.keep_phase_changes = False
+        self.info = self.session.info
+        self.pipeline = self.session.pipeline.control    # controller.pipeline.ControlPipeline
+        self.session.reset(initial_posture(robot, self.scenario))
         self.lock = threading.RLock()
         self.layout = SensorLayout.from_robot(robot)
         self.frame = FrameWriter(COMMAND_MAGIC, robot.n)
@@ -118,19 +101,12 @@ class ControlNode:
         self.ticks = 0                              # since the last (re)initialisation
         self.t_init = 0.0                           # robot time (s) of the (re)initialisation
         self.fell = False
-        self.report = None
-        self.fault = False
         self.tick_errors = self.init_failures = 0      # ticks skipped on an exception; failed (re)initialisations
         self.publish_errors = 0                         # state messages that could not be built or sent
         self._failing, self._failed_at = False, 0.0
         self._init_failed_epoch, self._init_failed_at = None, 0.0
-        self.outbox: queue.Queue = queue.Queue()
-        self.events: deque = deque(maxlen=200)
-        self.wake = threading.Event()
         self.ticked = threading.Event()             # set after each tick's command is out
         self.robot_status, self.recorder_status = Latest(), Latest()
-        self._phases = {}
-        self._new_dispatcher()
         s = bus.session
         self.sub = s.declare_subscriber(self.keys.robot_sensors, zenoh.handlers.RingChannel(1))
         self.pub_cmd = bus.frame_publisher(self.keys.robot_commands)
@@ -144,15 +120,6 @@ class ControlNode:
                          serve_queries(s, f"{self.keys.prefix}/control/stats", self._stats_query, "stats")]
 
     # --- (re)initialisation ---------------------------------------------------------------------
-    def _new_dispatcher(self) -> None:
-        self.dispatcher = CommandDispatcher(self.scenario, self.pipeline.retargeter, ModeSwitch(self), RobotPlant(self))
-        self._phases = {n: s.phase for n, s in self.pipeline.retargeter.contacts.items()}
-
-    def _reset_pipeline(self, q: np.ndarray) -> None:
-        """The pipeline at posture ``q`` (nq) with the scenario's initial contacts and normals."""
-        init = self.scenario.initial
-        self.pipeline.reset(q, list(init.contacts), {k: np.asarray(v, float) for k, v in init.normals.items()})
-
     def _initialise(self, epoch: int) -> bool:
         """Restart the pipeline from the measured posture of the current frame (``self.m``).
 
@@ -163,8 +130,7 @@ class ControlNode:
         try:
             q = np.concatenate([np.zeros(3), self.m.imu_quaternion, self.m.joint_positions])
             feet = [robot.frame_ids[n] for n in init.contacts if robot.effectors[n].kind == "plane"]
-            self._reset_pipeline(place_on_floor(robot.model, q, feet))
-            self._new_dispatcher()
+            self.session.reset(place_on_floor(robot.model, q, feet), self.scenario)
         except Exception as exc:  # noqa: BLE001 - reported, retried at the next frame
             self.init_failures += 1
             reason = f"control initialisation for robot epoch {epoch} failed: {type(exc).__name__}: {exc}"
@@ -175,7 +141,7 @@ class ControlNode:
                                      f"({self.init_failures} failed so far)")
                 self._init_failed_epoch, self._init_failed_at = epoch, now
             return False
-        self.epoch, self.ticks, self.fell, self.fault = epoch, 0, False, False
+        self.epoch, self.ticks, self.fell = epoch, 0, False
         self._init_failed_epoch = None
         self.t_init = self.m.time
         self._event("INFO", f"robot epoch {epoch}: control (re)initialised from the measured posture "
@@ -244,13 +210,9 @@ class ControlNode:
             self.fell = True
             self._event("ERROR", f"the robot fell (robot time {frame.time:.3f} s)")
         t = self.control_time()
-        for index, event in self.dispatcher.due(t):
-            self._apply_event(t, index, event)
-        self.dispatcher.renew_streams(t)
-        t0 = time.perf_counter()
-        theta, report = self.pipeline.tick(m)
-        tick_ms = (time.perf_counter() - t0) * 1e3
-        self.report = report
+        self.session.apply_due(t)
+        out = self.session.step(m, t)
+        theta = out.q_command
         if np.all(np.isfinite(theta)):
             self.frame.values[:] = theta
             try:
@@ -258,219 +220,8 @@ class ControlNode:
             except zenoh.ZError:
                 return                                   # closing
         self.ticks += 1
-        self.timing.add(tick_ms, (time.perf_counter() - t_in) * 1e3, self.retargeting_ms)
-        self._watch(report)
+        self.timing.add(out.tick_ms, (time.perf_counter() - t_in) * 1e3, out.retargeting_ms)
         self.ticked.set()
-
-    def _watch(self, report) -> None:
-        failed = not (report.controller_ok and report.retargeting.ok)
-        if failed and not self.fault:
-            err = report.controller_error or report.retargeting.error
-            self._event("ERROR", f"solver fault (holding the last safe command): {err}")
-        elif self.fault and not failed:
-            self._event("INFO", "solver recovered")
-        self.fault = failed
-        for name, s in self.pipeline.retargeter.contacts.items():
-            if s.phase is not self._phases[name]:
-                self._event("INFO", f"{name}: {self._phases[name].value} → {s.phase.value}")
-                self._phases[name] = s.phase
-
-    def _apply_event(self, t: float, index: int, event) -> None:
-        try:
-            self.dispatcher.apply(t, event)
-            self._event("INFO", f"scenario events[{index}] at {event.at} s: {event.kind}")
-        except CommandError as err:
-            self._event("WARN", f"scenario events[{index}] rejected: {err}")
-
-    # --- commands (queryable thread) -------------------------------------------------------------
-    def _command(self, query) -> dict:
-        try:
-            obj = query_json(query)
-        except ValueError as exc:
-            return error_reply("", f"not JSON: {exc}")
-        try:
-            cmd = parse_command(obj)
-            result = self.execute(cmd)
-        except CommandRejected as exc:
-            return error_reply(exc.field, exc.message, exc.kind, obj.get("type") if isinstance(obj, dict) else None)
-        return ok_reply(cmd.type, result)
-
-    def execute(self, cmd) -> dict:
-        """Apply one validated command; raises :class:`CommandRejected`."""
-        if cmd.type == "recording":
-            return self._forward(self.keys.recorder_request, cmd, "recording", "no recorder node answered",
-                                 timeout=10.0)
-        if cmd.type == "reset":
-            return self._reset(cmd)
-        if self.link != "ok":
-            raise CommandRejected("robot_link", f"lost ({self.link_reason}): the control node is not commanding",
-                                  "unavailable")
-        if cmd.type == "disturbance":
-            return self._forward(self.keys.robot_request, cmd, "disturbance", "the robot node did not answer")
-        with self.lock:
-            enabled = {n for n, s in self.pipeline.retargeter.contacts.items() if s.in_contact}
-            check_rules(cmd, self.info, enabled)
-            try:
-                self.dispatcher.apply(self.control_time(), as_event(cmd))
-            except CommandError as err:
-                raise CommandRejected(err.field, err.reason, "refused") from None
-            self._event("INFO", f"command: {describe(cmd)}")
-        self.wake.set()
-        return {"time": self.sensor_time, "control_time": self.control_time()}
-
-    def _forward(self, key: str, cmd, field: str, silence: str, timeout: float = 3.0,
-                 payload: dict | None = None) -> dict:
-        """Send ``payload`` (default: the command's JSON) as a query on ``key``; the reply's error
-        becomes a :class:`CommandRejected`."""
-        reply = self.bus.request(key, cmd.model_dump(mode="json") if payload is None else payload, timeout=timeout)
-        if reply is None:
-            raise CommandRejected(field, silence, "unavailable")
-        if not reply.get("ok"):
-            err = reply.get("error") or {}
-            raise CommandRejected(err.get("field", field), err.get("message", "refused"), err.get("kind", "invalid"))
-        self._event("INFO", f"command: {describe(cmd)}")
-        return reply.get("result", {})
-
-    def _reset(self, cmd) -> dict:
-        """``reset`` with a shipped scenario, or with none (absent or null): the current scenario again,
-        on this node and on the robot node (which gets no ``scenario`` key: its current one)."""
-        scenario = self.scenario
-        if cmd.scenario is not None:
-            names = [s.name for s in list_scenarios()]
-            if cmd.scenario not in names:
-                raise CommandRejected("reset.scenario", f"unknown scenario {cmd.scenario!r}; shipped: "
-                                                        f"{', '.join(names)}", "not_found")
-            try:
-                scenario = load_scenario(cmd.scenario)
-            except ScenarioError as exc:
-                raise CommandRejected("reset.scenario", str(exc)) from None
-        result = self._forward(self.keys.robot_request, cmd, "reset", "the robot node did not answer", timeout=10.0,
-                               payload=cmd.model_dump(mode="json", exclude_none=True))
-        with self.lock:
-            self.scenario = scenario
-            if scenario.controller in LIVE_MODES:
-                self.pipeline.set_mode(scenario.controller)
-        return result
-
-    # --- publishing (publisher thread) -----------------------------------------------------------
-    def _event(self, level: str, text: str) -> None:
-        self.events.append({"protocol": PROTOCOL, "time": self.sensor_time, "level": level, "text": text})
-        self.wake.set()
-
-    @staticmethod
-    def _json(latest: Latest, max_age: float):
-        import json
-
-        raw = latest.peek()
-        return json.loads(raw) if raw is not None and latest.age() < max_age else None
-
-    def solver(self) -> dict:
-        r, p = self.report, self.pipeline
-        last = self.timing.summary(last=500)
-        return {"retargeting": r.retargeting.status if r else None, "controller": r.controller_status if r else None,
-                "faults": p.controller_faults + p.retargeter.faults, "controller_faults": p.controller_faults,
-                "retargeting_faults": p.retargeter.faults,
-                "last_error": (r.controller_error or r.retargeting.error) if r else None,
-                "retargeting_ms": self.retargeting_ms, "tick_ms": float(self.timing.tick[(self.timing.n - 1) %
-                                                                                          STATS_WINDOW]),
-                "controller_ms": None, **{k: last.get(k) for k in ("tick_ms_p99", "loop_ms_p99", "tick_hz")},
-                "deadline_misses": self.timing.misses, "ticks": self.timing.n, "tick_errors": self.tick_errors,
-                "init_failures": self.init_failures}
-
-    def state(self) -> dict:
-        with self.lock:
-            snap = snapshot(self.pipeline, self._measured(), self.m.joint_positions if self.epoch else None,
-                            self.m.joint_torques if self.epoch else None, self.m.imu_quaternion if self.epoch else None)
-            solver = self.solver()
-            solver["controller_ms"] = max(0.0, solver["tick_ms"] - self.retargeting_ms)
-            extra = {"time": self.sensor_time, "control_time": self.control_time(), "robot_link": self.link,
-                     "robot_link_reason": self.link_reason, "epoch": self.epoch, "scenario": self.scenario.name,
-                     "fell": self.fell}
-        robot = self._json(self.robot_status, 1.0)
-        extra["robot_state"] = robot.get("state") if robot else None
-        extra["recording"] = self._json(self.recorder_status, 3.0)
-        return message(snap, solver=solver, **extra)
-
-    def _measured(self):
-        if self.epoch is None:
-            return None
-        p = self.pipeline
-        rotations = {n: s.rotation for n, s in p.retargeter.contacts.items()}
-        if p.mode not in ("seiko", "admittance"):        # the estimator only runs in closed loop
-            try:                                         # a rejected frame is not shown either
-                check_measurements(self.m, self.robot)
-                p.estimator.update_read(self.m, rotations)
-            except SensorError:
-                pass
-        return p.estimator.read
-
-    def stats(self, last: int | None = None) -> dict:
-        """``P/control/stats[?last=N]``: timing over the last N ticks (default 60 s of them, ms) and counters."""
-        with self.lock:
-            return {"protocol": PROTOCOL, **self.timing.summary(last), "link": self.link, "epoch": self.epoch,
-                    "tick_errors": self.tick_errors, "init_failures": self.init_failures,
-                    "publish_errors": self.publish_errors}
-
-    def _stats_query(self, query) -> dict:
-        """``?last=N``: N an integer ≥ 1 (ticks), capped to the window (``STATS_WINDOW``); anything
-        else is refused with an error naming ``last``. No ``last``: the whole window."""
-        raw = query.parameters.get("last")
-        if raw is None:
-            return self.stats()
-        try:
-            last = int(raw)
-        except ValueError:
-            return error_reply("last", f"an integer number of ticks ≥ 1 is required, got {raw!r}")
-        if last < 1:
-            return error_reply("last", f"an integer number of ticks ≥ 1 is required, got {last}")
-        return self.stats(min(last, STATS_WINDOW))
-
-    def _publisher(self, stop: threading.Event) -> None:
-        period, next_state = 1.0 / STATE_RATE_HZ, time.monotonic()
-        while not stop.is_set():
-            woke = self.wake.wait(max(0.0, min(0.01, next_state - time.monotonic())))
-            self.wake.clear()
-            now = time.monotonic()
-            if self.link == "ok" and now - self.last_frame > self.link_timeout:
-                with self.lock:
-                    if now - self.last_frame > self.link_timeout:
-                        self.link = "lost"
-                        self.link_reason = f"no sensor frame for {1e3 * (now - self.last_frame):.0f} ms"
-                        self._event("ERROR", f"robot link lost: {self.link_reason}; stopped commanding")
-                woke = True
-            try:
-                while self.events:
-                    Bus.put_json(self.pub_events, self.events.popleft())
-                if woke or now >= next_state:
-                    if now >= next_state:                # a fixed 50 Hz grid, extra messages on wake-ups
-                        next_state = max(next_state + period, now - period)
-                        if not woke:                     # (those go out at once: they answer a command)
-                            self._after_tick()
-                    Bus.put_json(self.pub_state, self.state())
-            except zenoh.ZError:
-                return
-            except Exception as exc:  # noqa: BLE001 - one bad state message must not end the publisher
-                self.publish_errors += 1
-                if self.publish_errors == 1 or self.publish_errors % 1000 == 0:
-                    self._event("ERROR", f"state not published: {type(exc).__name__}: {exc} "
-                                         f"({self.publish_errors} so far)")
-
-    def _after_tick(self) -> None:
-        """Wait (≤ 2 periods) for the loop to send its next command: the state is then built and
-        encoded in the idle rest of the period, not while the loop needs the GIL for a tick."""
-        if self.link == "ok":
-            self.ticked.clear()
-            self.ticked.wait(2 * self.robot.dt)
-
-    def _forwarder(self, stop: threading.Event) -> None:
-        while not stop.is_set():
-            try:
-                obj = self.outbox.get(timeout=0.2)
-            except queue.Empty:
-                continue
-            reply = self.bus.request(self.keys.robot_request, obj, timeout=2.0)
-            if not (reply and reply.get("ok")):
-                self._event("WARN", f"scenario {obj['type']} not applied by the robot: {reply}")
 
     def run(self, stop: threading.Event) -> None:
         """Run until ``stop`` is set, then close the bus (which ends the loop's ``recv``) and join."""

@@ -1,0 +1,109 @@
+"""The control node's command service: ``P/control/command`` and ``P/control/stats`` (queryable threads).
+
+A command is parsed (:func:`server.nodes.commands.parse_command`), then
+
+- ``recording`` is forwarded to the recorder node, ``reset`` and ``disturbance`` to the robot node
+  (the reply's error becomes this command's);
+- every other type is checked once against the robot and the contacts in contact now and applied
+  to the Retargeter under the node's lock (:meth:`server.session.ControlSession.command`).
+
+Part of :class:`server.nodes.control.ControlNode` (a mixin: the node's lock, session, bus and
+event stream are its attributes).
+"""
+
+from __future__ import annotations
+
+from server.bus import query_json
+from server.nodes.commands import LIVE_MODES, CommandRejected, describe, parse_command
+from server.nodes.state import STATS_WINDOW
+from server.protocol import PROTOCOL, error_reply, ok_reply
+from server.scenario import ScenarioError, list_scenarios, load_scenario
+
+
+class CommandService:
+    """``P/control/command`` and ``P/control/stats`` answers of the control node."""
+
+    def _command(self, query) -> dict:
+        try:
+            obj = query_json(query)
+        except ValueError as exc:
+            return error_reply("", f"not JSON: {exc}")
+        try:
+            cmd = parse_command(obj)
+            result = self.execute(cmd)
+        except CommandRejected as exc:
+            return error_reply(exc.field, exc.message, exc.kind, obj.get("type") if isinstance(obj, dict) else None)
+        return ok_reply(cmd.type, result)
+
+    def execute(self, cmd) -> dict:
+        """Apply one validated command; raises :class:`CommandRejected`."""
+        if cmd.type == "recording":
+            return self._forward(self.keys.recorder_request, cmd, "recording", "no recorder node answered",
+                                 timeout=10.0)
+        if cmd.type == "reset":
+            return self._reset(cmd)
+        if self.link != "ok":
+            raise CommandRejected("robot_link", f"lost ({self.link_reason}): the control node is not commanding",
+                                  "unavailable")
+        if cmd.type == "disturbance":
+            return self._forward(self.keys.robot_request, cmd, "disturbance", "the robot node did not answer")
+        with self.lock:
+            self.session.command(cmd, self.control_time())
+            self._event("INFO", f"command: {describe(cmd)}")
+        self.wake.set()
+        return {"time": self.sensor_time, "control_time": self.control_time()}
+
+    def _forward(self, key: str, cmd, field: str, silence: str, timeout: float = 3.0,
+                 payload: dict | None = None) -> dict:
+        """Send ``payload`` (default: the command's JSON) as a query on ``key``; the reply's error
+        becomes a :class:`CommandRejected`."""
+        reply = self.bus.request(key, cmd.model_dump(mode="json") if payload is None else payload, timeout=timeout)
+        if reply is None:
+            raise CommandRejected(field, silence, "unavailable")
+        if not reply.get("ok"):
+            err = reply.get("error") or {}
+            raise CommandRejected(err.get("field", field), err.get("message", "refused"), err.get("kind", "invalid"))
+        self._event("INFO", f"command: {describe(cmd)}")
+        return reply.get("result", {})
+
+    def _reset(self, cmd) -> dict:
+        """``reset`` with a shipped scenario, or with none (absent or null): the current scenario again,
+        on this node and on the robot node (which gets no ``scenario`` key: its current one)."""
+        scenario = self.scenario
+        if cmd.scenario is not None:
+            names = [s.name for s in list_scenarios()]
+            if cmd.scenario not in names:
+                raise CommandRejected("reset.scenario", f"unknown scenario {cmd.scenario!r}; shipped: "
+                                                        f"{', '.join(names)}", "not_found")
+            try:
+                scenario = load_scenario(cmd.scenario)
+            except ScenarioError as exc:
+                raise CommandRejected("reset.scenario", str(exc)) from None
+        result = self._forward(self.keys.robot_request, cmd, "reset", "the robot node did not answer", timeout=10.0,
+                               payload=cmd.model_dump(mode="json", exclude_none=True))
+        with self.lock:
+            self.scenario = scenario
+            if scenario.controller in LIVE_MODES:
+                self.session.pipeline.control.set_mode(scenario.controller)
+        return result
+
+    def stats(self, last: int | None = None) -> dict:
+        """``P/control/stats[?last=N]``: timing over the last N ticks (default 60 s of them, ms) and counters."""
+        with self.lock:
+            return {"protocol": PROTOCOL, **self.timing.summary(last), "link": self.link, "epoch": self.epoch,
+                    "tick_errors": self.tick_errors, "init_failures": self.init_failures,
+                    "publish_errors": self.publish_errors}
+
+    def _stats_query(self, query) -> dict:
+        """``?last=N``: N an integer ≥ 1 (ticks), capped to the window (``STATS_WINDOW``); anything
+        else is refused with an error naming ``last``. No ``last``: the whole window."""
+        raw = query.parameters.get("last")
+        if raw is None:
+            return self.stats()
+        try:
+            last = int(raw)
+        except ValueError:
+            return error_reply("last", f"an integer number of ticks ≥ 1 is required, got {raw!r}")
+        if last < 1:
+            return error_reply("last", f"an integer number of ticks ≥ 1 is required, got {last}")
+        return self.stats(min(last, STATS_WINDOW))

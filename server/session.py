@@ -1,0 +1,154 @@
+"""One control session: the timed pipeline, the commands, and what the ticks did.
+
+:class:`ControlSession` is the part of a run that the lockstep runner (:mod:`server.runner`) and
+the live control node (:mod:`server.nodes.control`) share:
+
+- the pipeline (:class:`server.pipeline.Pipeline`: estimation → retargeting → controller, each
+  stage timed in wall-clock ms with ``time.perf_counter``), reset at a posture with contacts;
+- the scenario timeline (:class:`server.pipeline.CommandDispatcher`: events due at a time, streamed
+  velocities renewed every tick) and live commands, validated once against the robot and the
+  current contacts (:func:`server.nodes.commands.check_rules`) and applied directly to the
+  Retargeter's operator API;
+- phase and fault tracking: contact phase changes, controller and retargeting faults, reported as
+  log lines through ``log(level, text, t)``.
+
+Times ``t`` are the scenario timeline's seconds (simulated, or robot time since the
+(re)initialisation in the live node).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from controller.errors import CommandError
+from server.pipeline import CommandDispatcher, KinematicPlant, Pipeline, TickOutput, describe
+from server.scenario import RobotInfo, Scenario
+
+MAX_LISTED = 20       # solver failures listed individually (the count is always complete)
+
+LogSink = Callable[[str, str, float], None]     # (level, text, t)
+
+
+def _no_log(level: str, text: str, t: float) -> None:
+    """The default log sink: nothing."""
+
+
+class ControlSession:
+    """The pipeline of ``robot`` in ``mode`` driven by ``scenario``'s events and live commands.
+
+    ``physics``: a robot (simulated or real) executes the commands (False: kinematic runs only).
+    ``plant``: what a ``disturbance`` event is handed to (``disturb(d, t) → note | None``).
+    ``every_fault``: log each failing tick (the lockstep runner's recording) instead of only the
+    transitions into and out of a fault (the live node's event stream).
+    """
+
+    def __init__(self, robot, mode: str, scenario: Scenario, *, physics: bool = True, plant=None,
+                 log: LogSink = _no_log, every_fault: bool = False):
+        self.robot, self.scenario = robot, scenario
+        self.info = RobotInfo.from_robot(robot)
+        self.pipeline = Pipeline(robot, mode, physics)
+        self.retargeter = self.pipeline.retargeter
+        self.plant = plant if plant is not None else KinematicPlant()
+        self.log, self.every_fault = log, every_fault
+        self.commands = CommandDispatcher(scenario, self.retargeter, self.pipeline, self.plant)
+        self.last: TickOutput | None = None
+        self.fault = False                  # the last tick failed (controller or retargeting)
+        self.controller_faults = 0          # ticks whose controller failed (held the last command)
+        self.solver_failures = 0            # ticks whose retargeting failed
+        self.failure_list: list[dict] = []
+        self.phase_changes: list[dict] = []
+        self.keep_phase_changes = True      # the live node keeps none (it runs for days)
+        self._phases = {n: s.phase for n, s in self.retargeter.contacts.items()}
+
+    @property
+    def mode(self) -> str:
+        return self.pipeline.mode
+
+    # --- start -------------------------------------------------------------------------------
+    def reset(self, q: np.ndarray, scenario: Scenario | None = None) -> None:
+        """The pipeline at posture ``q`` (nq) with the scenario's initial contacts and normals; the
+        scenario timeline restarts (``scenario`` replaces the current one)."""
+        if scenario is not None:
+            self.scenario = scenario
+        init = self.scenario.initial
+        self.pipeline.reset(q, list(init.contacts), {k: np.asarray(v, float) for k, v in init.normals.items()})
+        self.commands = CommandDispatcher(self.scenario, self.retargeter, self.pipeline, self.plant)
+        self._phases = {n: s.phase for n, s in self.retargeter.contacts.items()}
+        self.fault = False
+
+    # --- commands ----------------------------------------------------------------------------
+    def apply_due(self, t: float) -> list[tuple[int, object, str | None]]:
+        """Apply the scenario events due at ``t`` (s) and renew the streamed velocities. Returns
+        ``(index, event, outcome)``: outcome None (applied), the :class:`CommandError` of a refused
+        event, or the note (str) of an ignored one; each is logged."""
+        out = []
+        for index, event in self.commands.due(t):
+            text = describe(event)
+            try:
+                note = self.commands.apply(t, event)
+            except CommandError as err:
+                out.append((index, event, err))
+                self.log("WARN", f"events[{index}] rejected: {text}: {err}", t)
+                continue
+            if note is not None:
+                out.append((index, event, note))
+                self.log("WARN", f"events[{index}] ignored: {note}", t)
+                continue
+            out.append((index, event, None))
+            self.log("INFO", f"events[{index}]: {text}", t)
+        self.commands.renew_streams(t)
+        return out
+
+    def enabled_contacts(self) -> set[str]:
+        return {n for n, s in self.retargeter.contacts.items() if s.in_contact}
+
+    def command(self, cmd, t: float) -> None:
+        """A live retargeter or controller command (a parsed :mod:`server.nodes.commands` model),
+        checked once against the robot and the contacts now, then applied at ``t`` (s).
+
+        Raises :class:`~server.nodes.commands.CommandRejected` (the state is then unchanged)."""
+        from server.nodes.commands import CommandRejected, check_rules, command_action
+
+        check_rules(cmd, self.info, self.enabled_contacts())
+        try:
+            self.commands.apply_action(t, cmd.type, command_action(cmd))
+        except CommandError as err:
+            raise CommandRejected(err.field, err.reason, "refused") from None
+
+    # --- one tick ----------------------------------------------------------------------------
+    def step(self, measurement, t: float) -> TickOutput:
+        """One control tick on ``measurement`` (None without physics); ``t`` (s) is the time of the
+        state it produces, for the logs. Tracks faults and contact phases."""
+        out = self.pipeline.step(measurement)
+        self.last = out
+        failed = not (out.controller_ok and out.report.ok)
+        if not out.controller_ok:
+            self.controller_faults += 1
+        if not out.report.ok:
+            self.solver_failures += 1
+            if len(self.failure_list) < MAX_LISTED:
+                self.failure_list.append({"time": t, "status": out.report.status, "error": out.report.error})
+        if self.every_fault:
+            if not out.controller_ok:
+                self.log("ERROR", f"controller fault (last command held): {out.controller_error}", t)
+            if not out.report.ok:
+                self.log("ERROR", f"solver failure: {out.report.error}", t)
+        elif failed and not self.fault:
+            self.log("ERROR", f"solver fault (holding the last safe command): "
+                              f"{out.controller_error or out.report.error}", t)
+        elif self.fault and not failed:
+            self.log("INFO", "solver recovered", t)
+        self.fault = failed
+        self._track_phases(t)
+        return out
+
+    def _track_phases(self, t: float) -> None:
+        for name, s in self.retargeter.contacts.items():
+            if s.phase is not self._phases[name]:
+                if self.keep_phase_changes:
+                    self.phase_changes.append({"time": t, "effector": name, "from": self._phases[name].value,
+                                               "to": s.phase.value})
+                self.log("INFO", f"{name}: {self._phases[name].value} → {s.phase.value}", t)
+                self._phases[name] = s.phase
