@@ -7,6 +7,8 @@ Pure Python (struct + numpy): no Zenoh here, so clients and tests can share it.
   ``P/robot/commands`` (``b"SKC1"``): a 24-byte little-endian header ``<4sIIId`` (magic, ``seq``,
   ``epoch``, ``flags``, ``time`` s) then float64 values. Packing writes into one preallocated buffer.
 - :func:`ok_reply` / :func:`error_reply`: the JSON replies of every queryable.
+- the JSON messages as pydantic models (:mod:`server.messages`, re-exported here): ``ControlState``,
+  ``Reply``, ``ControlEvent``, ``RecorderStatus``, ``RobotDescription``, ``WorldMessage``.
 
 Units are SI (rad, rad/s, N, N·m, s); frames and quaternion order (``xyzw``) follow
 ``docs/conventions.md``.
@@ -21,6 +23,22 @@ import struct
 from dataclasses import dataclass
 
 import numpy as np
+
+from server.messages import (  # noqa: F401 - the typed messages are part of the protocol's surface
+    MESSAGES,
+    ContactMessage,
+    ControlEvent,
+    ControlState,
+    EffectorDescription,
+    EffectorMessage,
+    RecorderStatus,
+    Reply,
+    ReplyError,
+    RobotDescription,
+    SensorLayoutDescription,
+    SolverMessage,
+    WorldMessage,
+)
 
 PROTOCOL = 1
 DEFAULT_PREFIX = "seiko"
@@ -200,7 +218,8 @@ def _sanitize(obj):
 
 
 def ok_reply(kind: str, result: dict | None = None) -> dict:
-    return {"ok": True, "protocol": PROTOCOL, "type": kind, "result": result or {}}
+    """The reply to an accepted request (:class:`server.messages.Reply`)."""
+    return Reply(ok=True, protocol=PROTOCOL, type=kind, result=result or {}).to_json()
 
 
 def error_reply(field: str, message: str, kind: str = "invalid", command: str | None = None) -> dict:
@@ -208,8 +227,8 @@ def error_reply(field: str, message: str, kind: str = "invalid", command: str | 
     state; 409), ``unavailable`` (a node is not reachable; 503), ``not_found`` (404)."""
     if kind not in ERROR_KINDS:
         raise ValueError(f"kind: {kind!r} not one of {ERROR_KINDS}")
-    return {"ok": False, "protocol": PROTOCOL, "type": command,
-            "error": {"field": field, "message": message, "kind": kind}}
+    return Reply(ok=False, protocol=PROTOCOL, type=command,
+                 error=ReplyError(field=field, message=message, kind=kind)).to_json()
 
 
 def protocol_ok(version) -> bool:

@@ -15,6 +15,7 @@ import numpy as np
 import viser
 
 from controller.robot import Robot
+from server.messages import RecorderStatus
 from web.targets import TargetGizmos
 
 MODES = ("seiko", "admittance", "open_loop")
@@ -244,28 +245,22 @@ class ControlPanel:
         recent = time.monotonic() - self._mode_user_time < MIRROR_GRACE
         if mode in MODES and self.mode.value != mode and not recent:
             self.mode.value = mode          # mirrored; the callback ignores server-side assignments
-        rec = state.get("recording")
-        active = recording_active(rec)
-        text = f"🔴 recording to `{recording_file(rec)}`" if active else "not recording"
+        rec = recording_status(state.get("recording"))
+        active = rec is not None and rec.recording
+        text = f"🔴 recording to `{rec.path or rec.name}`" if active else "not recording"
         if self.rec_md.content != text:
             self.rec_md.content = text
         self.rec_start.disabled = active
         self.rec_stop.disabled = not active
 
 
-def recording_active(rec) -> bool:
-    """Whether the control state's ``recording`` field says a recording runs (null, a path, or a
-    dict such as ``{"recording": false}`` / ``{"recording": true, "path": ...}``)."""
-    if isinstance(rec, dict):
-        return bool(rec.get("recording", rec.get("active", True)))
-    return bool(rec)
-
-
-def recording_file(rec) -> str:
-    """The file name of the control state's ``recording`` field (a path, or a dict with one)."""
-    if isinstance(rec, dict):
-        for k in ("path", "file", "name", "filename"):
-            if rec.get(k):
-                return str(rec[k])
-        return str(rec)
+def recording_status(rec) -> RecorderStatus | None:
+    """The control state's ``recording`` field parsed (:class:`server.messages.RecorderStatus`): None
+    when no recorder publishes or the field does not parse."""
+    if rec is None:
+        return None
+    try:
+        return RecorderStatus.model_validate(rec)
+    except ValueError:
+        return None
     return str(rec)

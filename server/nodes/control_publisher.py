@@ -24,14 +24,14 @@ from controller.errors import SensorError
 from controller.estimation import check_measurements
 from server.bus import Bus, Latest
 from server.nodes.state import STATS_WINDOW, message, snapshot
-from server.protocol import PROTOCOL, STATE_RATE_HZ
+from server.protocol import PROTOCOL, STATE_RATE_HZ, ControlEvent
 
 
 class StatePublisher:
     """The control node's state message, events and their publishing loop."""
 
     def _event(self, level: str, text: str) -> None:
-        self.events.append({"protocol": PROTOCOL, "time": self.sensor_time, "level": level, "text": text})
+        self.events.append(ControlEvent(protocol=PROTOCOL, time=self.sensor_time, level=level, text=text).to_json())
         self.wake.set()
 
     @staticmethod

@@ -32,7 +32,7 @@ from server import rrd_files
 from server.bus import Bus, query_json, serve_queries
 from server.live import say
 from server.nodes.commands import RECORDING_NAME
-from server.protocol import PROTOCOL, STATE_RATE_HZ, check_protocol, error_reply, ok_reply
+from server.protocol import PROTOCOL, STATE_RATE_HZ, RecorderStatus, check_protocol, error_reply, ok_reply
 from server.recording import Recorder, Serve, contact_force_path
 
 DEFAULT_DIR = Path("out/recordings")
@@ -288,12 +288,12 @@ class RecorderNode:
 
     def status(self) -> dict | None:
         rec = self.active
-        return None if rec is None else {"protocol": PROTOCOL, "recording": True, **rec.describe(),
-                                         "bad_messages": self.bad_messages}
+        return None if rec is None else RecorderStatus(protocol=PROTOCOL, recording=True, **rec.describe(),
+                                                       bad_messages=self.bad_messages).to_json()
 
     def _publish_status(self) -> None:
-        Bus.put_json(self.pub_status, self.status() or {"protocol": PROTOCOL, "recording": False,
-                                                        "bad_messages": self.bad_messages})
+        Bus.put_json(self.pub_status, self.status() or RecorderStatus(protocol=PROTOCOL, recording=False,
+                                                                      bad_messages=self.bad_messages).to_json())
 
     # --- loop -----------------------------------------------------------------------------------
     def _log(self, kind: str, raw: bytes) -> None:

@@ -33,9 +33,13 @@ from server.protocol import (
     LINK_TIMEOUT_S,
     PROTOCOL,
     SENSOR_MAGIC,
+    EffectorDescription,
     FrameError,
     FrameWriter,
+    RobotDescription,
     SensorLayout,
+    SensorLayoutDescription,
+    WorldMessage,
     error_reply,
     floats,
     ok_reply,
@@ -123,16 +127,17 @@ class RobotNode:
     # --- descriptions ---------------------------------------------------------------------
     def info(self) -> dict:
         r = self.robot
-        return {"protocol": PROTOCOL, "robot": r.name, "joint_names": list(r.joint_names),
-                "effectors": [{"name": n, "kind": e.kind, "size": e.size, "support": e.support,
-                               "normal_force": [e.normal_force_min, e.normal_force_max]}
-                              for n, e in r.effectors.items()],
-                "sensor_layout": self.layout.describe(), "control_dt": self.dt, "epoch": self.epoch,
-                "scenario": self.scenario.name if self.scenario is not None else None}
+        return RobotDescription(
+            protocol=PROTOCOL, robot=r.name, joint_names=list(r.joint_names),
+            effectors=[EffectorDescription(name=n, kind=e.kind, size=e.size, support=e.support,
+                                           normal_force=(e.normal_force_min, e.normal_force_max))
+                       for n, e in r.effectors.items()],
+            sensor_layout=SensorLayoutDescription.model_validate(self.layout.describe()), control_dt=self.dt,
+            epoch=self.epoch, scenario=self.scenario.name if self.scenario is not None else None).to_json()
 
     def world(self) -> dict:
         objs = [o.model_dump(mode="json") for o in (self.scenario.world if self.scenario is not None else [])]
-        return {"protocol": PROTOCOL, "world": objs}
+        return WorldMessage(protocol=PROTOCOL, world=objs).to_json()
 
     def status(self) -> dict:
         age = None if self.last_command_time is None else time.monotonic() - self.last_command_time

@@ -1,0 +1,180 @@
+"""The JSON messages of the bus protocol as pydantic models (``docs/protocol.md``).
+
+Producers build these objects and send :meth:`Message.to_json`; consumers
+parse what they receive with ``Model.model_validate(obj)``. Every model forbids unknown keys, so a
+key a producer adds without documenting it fails the protocol test (``tests/test_messages.py``,
+which also checks the keys shown in ``docs/protocol.md`` against these models, both ways).
+The control state keeps its dict fast path in the 50 Hz publisher (:func:`server.nodes.state.message`);
+its model is the schema the consumers parse and the test checks a real message against.
+
+Units are SI (m, rad, N, N·m, s; timings in ms where the key says ``_ms``); quaternions ``xyzw``;
+non-finite numbers are sent as null.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict
+
+Vector = list[float | None]          # a non-finite number travels as null
+
+
+class Message(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    def to_json(self) -> dict:
+        """The dict of this message (only the keys that were given), for :func:`server.protocol.dumps`."""
+        return self.model_dump(exclude_unset=True)
+
+
+# --- replies of every queryable -----------------------------------------------------------------
+class ReplyError(Message):
+    field: str                                   # dotted path into the request (``push.normal_force``)
+    message: str
+    kind: Literal["invalid", "refused", "unavailable", "not_found"]
+
+
+class Reply(Message):
+    """``{"ok": true, "protocol", "type", "result"}`` or ``{"ok": false, "protocol", "type", "error"}``."""
+
+    ok: bool
+    protocol: int
+    type: str | None
+    result: dict[str, Any] | None = None
+    error: ReplyError | None = None
+
+
+# --- P/control/events ---------------------------------------------------------------------------
+class ControlEvent(Message):
+    protocol: int
+    time: float | None                           # s, robot time of the last sensor frame (null before)
+    level: Literal["INFO", "WARN", "ERROR"]
+    text: str
+
+
+# --- P/recorder/status --------------------------------------------------------------------------
+class RecorderStatus(Message):
+    """Not recording: ``protocol``, ``recording`` false, ``bad_messages``; recording: also the name,
+    path, samples written and the start (Unix time, s)."""
+
+    protocol: int
+    recording: bool
+    bad_messages: int
+    name: str | None = None
+    path: str | None = None
+    samples: int | None = None
+    started: float | None = None
+
+
+# --- P/robot/info and P/robot/world -------------------------------------------------------------
+class EffectorDescription(Message):
+    name: str
+    kind: Literal["plane", "point"]
+    size: int                                    # wrench values: 6 (plane) or 3 (point)
+    support: bool
+    normal_force: tuple[float, float]            # N, [min once loaded, max]
+
+
+class FrameHeader(Message):
+    format: str
+    bytes: int
+    fields: list[str]
+
+
+class FrameField(Message):
+    name: str
+    offset: int                                  # bytes from the frame start
+    size: int                                    # float64 values
+
+
+class SensorLayoutDescription(Message):
+    header: FrameHeader
+    sensor_bytes: int
+    command_bytes: int
+    fields: list[FrameField]
+
+
+class RobotDescription(Message):
+    protocol: int
+    robot: str
+    joint_names: list[str]
+    effectors: list[EffectorDescription]
+    sensor_layout: SensorLayoutDescription
+    control_dt: float                            # s
+    epoch: int
+    scenario: str | None
+
+
+class WorldMessage(Message):
+    protocol: int
+    world: list[dict[str, Any]]                  # docs/scenarios.md ``world:`` entries
+
+
+# --- P/control/state ----------------------------------------------------------------------------
+class ContactMessage(Message):
+    phase: Literal["disabled", "enabling", "enabled", "disabling"]
+    enabled: bool
+    force_desired: Vector                        # N, contact frame
+    force_measured: Vector | None
+    torque_desired: Vector | None = None         # N·m, plane contacts only
+    torque_measured: Vector | None = None
+    cop_desired: Vector | None = None            # m, sole frame; null under 1 N
+    cop_measured: Vector | None = None
+    push_force: float | None
+    override_force: Vector | None
+    rotation: list[Vector]                       # the frame the forces are in, in the world
+
+
+class EffectorMessage(Message):
+    target: Vector                               # m, world
+    target_quaternion: Vector                    # xyzw
+    desired: Vector
+    desired_quaternion: Vector
+    tracking_error: float                        # m
+    saturated: bool
+
+
+class SolverMessage(Message):
+    retargeting: str | None
+    controller: str | None
+    faults: int
+    controller_faults: int
+    retargeting_faults: int
+    last_error: str | None
+    retargeting_ms: float | None
+    tick_ms: float | None
+    controller_ms: float | None
+    tick_ms_p99: float | None
+    loop_ms_p99: float | None
+    tick_hz: float | None
+    deadline_misses: int
+    ticks: int
+    tick_errors: int
+    init_failures: int
+
+
+class ControlState(Message):
+    protocol: int
+    mode: str
+    time: float | None                           # s, robot time of the last sensor frame
+    control_time: float                          # s since the last (re)initialisation
+    robot_link: Literal["ok", "lost"]
+    robot_link_reason: str | None
+    epoch: int | None
+    scenario: str
+    fell: bool
+    robot_state: str | None
+    recording: RecorderStatus | None
+    contacts: dict[str, ContactMessage]
+    effectors: dict[str, EffectorMessage]
+    q_desired: Vector                            # nq, Pinocchio layout
+    joint_command: Vector                        # n, rad
+    joints_measured: Vector | None
+    imu_quaternion: Vector | None
+    torque_ratio: Vector | None
+    solver: SolverMessage
+
+
+MESSAGES = {"P/control/state": ControlState, "P/control/events": ControlEvent, "P/recorder/status": RecorderStatus,
+            "P/robot/info": RobotDescription, "P/robot/world": WorldMessage, "replies": Reply}
