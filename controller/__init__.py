@@ -1,10 +1,24 @@
 """SEIKO control mathematics: robot description, contacts, retargeting, controller. Pure: numpy,
-pinocchio and proxsuite only; no I/O in the loop, no clocks, no globals."""
+pinocchio and proxsuite only; no I/O in the loop, no clocks, no globals.
 
-from controller.errors import CommandError, SeikoError, SolverError
-from controller.robot import EffectorConfig, Robot, load_robot
+To run SEIKO in your own loop (``examples/own_loop.py``)::
+
+    robot = load_robot()                                  # Talos
+    q0 = place_on_floor(robot.model, robot.q_default, [robot.frame_ids["left_foot"], robot.frame_ids["right_foot"]])
+    pipeline = ControlPipeline(robot, "seiko")
+    pipeline.reset(q0, ["left_foot", "right_foot"])
+    pipeline.retargeter.set_target("left_hand", pose)     # or .move(...), .set_contact(...), .push(...)
+    theta, report = pipeline.tick(Measurements(...))      # every robot.dt: joint position commands (rad)
+"""
+
+from controller.errors import CommandError, SeikoError, SensorError, SolverError
+from controller.estimation import Measurements
+from controller.pipeline import MODES, ControlPipeline, TickReport
+from controller.robot import EffectorConfig, Robot, load_robot, place_on_floor
+from controller.seiko_controller import SeikoController
 from controller.switching import Phase
 from controller.teleop import Retargeter, StepReport
 
-__all__ = ["CommandError", "EffectorConfig", "Phase", "Retargeter", "Robot", "SeikoError", "SolverError",
-           "StepReport", "load_robot"]
+__all__ = ["MODES", "CommandError", "ControlPipeline", "EffectorConfig", "Measurements", "Phase", "Retargeter",
+           "Robot", "SeikoController", "SeikoError", "SensorError", "SolverError", "StepReport", "TickReport",
+           "load_robot", "place_on_floor"]

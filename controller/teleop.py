@@ -186,6 +186,24 @@ class Retargeter:
             goal_R = quat_xyzw_to_matrix(quat)
         f.set_goal(Goal(goal_p, goal_R, speed, angular_speed))
 
+    def set_target(self, effector: str, pose: pin.SE3) -> None:
+        """Put a free effector's target on ``pose`` (world ``pin.SE3``) now, without the eq.-8 speed
+        profile of :meth:`move` (for a caller that plans its own trajectory, one pose per tick). The
+        anti-windup clamp still holds: the target stays within ``commands.clamp_radius`` (m, rad)
+        of the retargeted pose, so a far pose is approached, not jumped to."""
+        self._effector(effector, "set_target.effector")
+        if self.contacts[effector].in_contact:
+            raise CommandError("set_target.effector", f"{effector} is in contact; disable it before moving it")
+        if not isinstance(pose, pin.SE3):
+            raise CommandError("set_target.pose", f"a pinocchio.SE3 is required, got {type(pose).__name__}")
+        p = check_finite("set_target.pose.translation", pose.translation, 3)
+        R = check_finite("set_target.pose.rotation", pose.rotation.reshape(-1), 9).reshape(3, 3)
+        if np.abs(R.T @ R - np.eye(3)).max() > 1e-6 or np.linalg.det(R) < 0:
+            raise CommandError("set_target.pose.rotation", "not a rotation matrix (orthonormal, det +1)")
+        self.filters[effector].reset(p, R)
+        self.targets[effector] = pin.SE3(R.copy(), p.copy())
+        self._target_arrays.pop(effector, None)
+
     def set_velocity(self, effector: str, linear, angular=(0.0, 0.0, 0.0)) -> None:
         """Stream a world twist (m/s, rad/s) for a free effector; it expires unless renewed."""
         self._effector(effector, "velocity.effector")
