@@ -90,9 +90,14 @@ def closed_form_margins(wrench: np.ndarray, mu: float, half_x: float = 0.0, half
     return out
 
 
+#: N, normal force under which a plane contact's centre of pressure is undefined (reported NaN / null)
+COP_MIN_NORMAL_FORCE = 1.0
+
+
 def center_of_pressure(wrench: np.ndarray) -> np.ndarray:
-    """CoP ``[x, y]`` (m) in the contact frame of a plane wrench; NaN when ``fz ≤ 0``."""
+    """CoP ``[−τy/fz, τx/fz]`` (m) in the contact frame of a plane wrench ``[fx fy fz τx τy τz]``;
+    NaN when ``fz`` is at most :data:`COP_MIN_NORMAL_FORCE` (an unloaded sole)."""
     fz = wrench[2]
-    if fz <= 1e-9:
+    if not fz > COP_MIN_NORMAL_FORCE:
         return np.full(2, np.nan)
     return np.array([-wrench[4] / fz, wrench[3] / fz])

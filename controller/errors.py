@@ -14,9 +14,14 @@ class CommandError(SeikoError, ValueError):
     """
 
     def __init__(self, field: str, message: str):
-        super().__init__(f"{field}: {message}")
+        super().__init__(f"{field}: {message}" if field else message)
         self.field = field
-        self.reason = message
+        self.message = message
+
+    @property
+    def reason(self) -> str:
+        """The message without the field (the name this attribute had first)."""
+        return self.message
 
 
 class SensorError(SeikoError, ValueError):

@@ -24,6 +24,8 @@ from controller.seiko_controller import SeikoController
 from controller.teleop import Retargeter, StepReport
 
 MODES = ("kinematic", "open_loop", "admittance", "seiko")
+#: the modes that command a robot (the live service's), the closed-loop SEIKO Controller first
+ROBOT_MODES = tuple(m for m in reversed(MODES) if m != "kinematic")
 #: s, over which a switch to open_loop or admittance blends the command step away (the reference
 #: implementation ramps its output over 2 s too)
 TRANSFER_TIME = 2.0

@@ -20,10 +20,12 @@ from typing import Literal
 import numpy as np
 import pinocchio as pin
 
+from controller.errors import SeikoError
+
 ROBOTS_DIR = Path(__file__).parent / "robots"
 
 
-class RobotConfigError(ValueError):
+class RobotConfigError(SeikoError, ValueError):
     """The robot config file is malformed; the message names the key."""
 
 

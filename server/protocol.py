@@ -46,7 +46,6 @@ DEFAULT_PORT = 7448                 # the hub's TCP port on loopback (7447 is le
 HEADER = struct.Struct("<4sIIId")   # magic, seq, epoch, flags, time (s): 24 bytes
 SENSOR_MAGIC, COMMAND_MAGIC = b"SKS1", b"SKC1"
 FLAG_HOLDING, FLAG_FELL = 1, 2      # sensor-frame flags (bit mask)
-CONTROL_RATE_HZ = 500.0
 STATE_RATE_HZ = 50.0
 LINK_TIMEOUT_S = 0.05               # a stream silent this long is lost / stale
 NODES = ("robot", "control", "api", "recorder", "web")

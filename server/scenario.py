@@ -31,6 +31,7 @@ from pydantic import (
 )
 
 import scenarios as _shipped
+from controller.pipeline import MODES
 from server.scenario_checks import EffectorInfo, RobotInfo, ScenarioError, check_scenario
 from sim.spec import Disturbance, ModelError, WorldObject
 
@@ -39,7 +40,7 @@ __all__ = ["ACTIONS", "CONTROLLERS", "Contact", "ControllerGains", "ControllerSw
            "check_scenario", "list_scenarios", "load_scenario", "parse_scenario", "parse_yaml", "resolve"]
 
 SCENARIOS_DIR = Path(_shipped.__file__).resolve().parent
-CONTROLLERS = ("kinematic", "open_loop", "admittance", "seiko")
+CONTROLLERS = MODES             # controller.pipeline.MODES: the one list of controller modes
 ACTIONS = ("move", "velocity", "contact", "push", "override_force", "disturbance", "controller")
 
 Real = Annotated[float, Field(strict=True, allow_inf_nan=False)]          # a finite number

@@ -114,8 +114,10 @@ class ControlSession:
         check_rules(cmd, self.info, self.enabled_contacts())
         try:
             self.commands.apply_action(t, cmd.type, command_action(cmd))
+        except CommandRejected:
+            raise
         except CommandError as err:
-            raise CommandRejected(err.field, err.reason, "refused") from None
+            raise CommandRejected(err.field, err.message, "refused") from None
 
     # --- one tick ----------------------------------------------------------------------------
     def step(self, measurement, t: float) -> TickOutput:

@@ -14,11 +14,12 @@ import time
 import numpy as np
 import viser
 
+from controller.pipeline import ROBOT_MODES
 from controller.robot import Robot
 from server.messages import RecorderStatus
 from web.targets import TargetGizmos
 
-MODES = ("seiko", "admittance", "open_loop")
+MODES = ROBOT_MODES             # the live controller modes (controller.pipeline.ROBOT_MODES)
 MIRROR_GRACE = 2.0     # s after a user's choice before a widget mirrors the bus state again
 DEFAULT_SCENARIO = "(current robot, no scenario)"
 PHASE_LABELS = {

@@ -22,6 +22,8 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, field_validator
 
+from controller.errors import CommandError
+from controller.pipeline import ROBOT_MODES
 from server.protocol import protocol_ok
 from server.scenario import Contact, ControllerSwitch, Event, Move, Positive, Push, RobotInfo, Vec3, Velocity
 from server.scenario_checks import check_action
@@ -30,15 +32,16 @@ from sim.spec import Disturbance
 VELOCITY_DURATION = 0.2        # s, default life of a streamed twist (the Retargeter's velocity timeout)
 VELOCITY_MAX_DURATION = 1.0    # s, longest life of one live twist: a stream that stops stops within 1 s
 RECORDING_NAME = r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$"
-LIVE_MODES = ("seiko", "admittance", "open_loop")
+LIVE_MODES = ROBOT_MODES        # controller.pipeline.ROBOT_MODES: seiko, admittance, open_loop
 
 
-class CommandRejected(ValueError):
-    """A refused command: ``field`` (dotted path), ``message``, ``kind`` (see the module docstring)."""
+class CommandRejected(CommandError):
+    """A refused live command: the stack's :class:`~controller.errors.CommandError` (``field``, a
+    dotted path, and ``message``) with the ``kind`` of the refusal (see the module docstring)."""
 
     def __init__(self, field: str, message: str, kind: str = "invalid"):
-        super().__init__(f"{field}: {message}" if field else message)
-        self.field, self.message, self.kind = field, message, kind
+        super().__init__(field, message)
+        self.kind = kind
 
 
 class _Base(BaseModel):

@@ -26,6 +26,7 @@ import numpy as np
 
 from server.bus import Bus, Latest, query_json, serve_queries
 from server.nodes.commands import first_error
+from server.nodes.state import RollingWindow
 from server.protocol import (
     COMMAND_MAGIC,
     FLAG_FELL,
@@ -53,24 +54,17 @@ COMMAND_WAIT_S = 0.0003  # s into a period to wait for the command answering the
 RESYNC_LAG = 0.5          # periods behind schedule after which the schedule restarts from now (counted)
 
 
-class TickStats:
-    """Rolling timings of the last ``size`` ticks (ms)."""
+class TickStats(RollingWindow):
+    """Rolling timings of the last ``size`` periods (ms): ``work`` (step + publish), ``jitter``
+    (period start lateness)."""
 
     def __init__(self, size: int = 5000):
-        self.work = np.zeros(size)
-        self.jitter = np.zeros(size)
-        self.n = 0
-
-    def add(self, work_ms: float, jitter_ms: float) -> None:
-        i = self.n % len(self.work)
-        self.work[i], self.jitter[i] = work_ms, jitter_ms
-        self.n += 1
+        super().__init__(size, ("work", "jitter"))
 
     def summary(self) -> dict:
-        m = min(self.n, len(self.work))
-        if m == 0:
+        w, j = self.window()
+        if w.size == 0:
             return {"work_ms_p50": None, "work_ms_p99": None, "jitter_ms_p99": None}
-        w, j = self.work[:m], self.jitter[:m]
         return {"work_ms_p50": float(np.median(w)), "work_ms_p99": float(np.percentile(w, 99)),
                 "jitter_ms_p99": float(np.percentile(j, 99))}
 

@@ -14,6 +14,7 @@ from collections import deque
 
 import numpy as np
 
+from controller.contacts import center_of_pressure
 from controller.geometry import matrix_to_quat_xyzw
 from server.protocol import PROTOCOL
 
@@ -22,9 +23,9 @@ SATURATION_M = 0.01         # target–desired distance above which an effector 
 
 
 def _cop(w: list) -> list | None:
-    """Centre of pressure ``[−τy/fz, τx/fz]`` (m, sole frame) of a plane wrench, None when unloaded."""
-    fz = w[2]
-    return [-w[4] / fz, w[3] / fz] if fz > 1.0 else None
+    """:func:`controller.contacts.center_of_pressure` (m, sole frame) as JSON: None when unloaded."""
+    c = center_of_pressure(np.asarray(w, float))
+    return None if np.isnan(c[0]) else c.tolist()
 
 
 def snapshot(pipeline, measured: np.ndarray | None, joints: np.ndarray | None, torques: np.ndarray | None,
@@ -92,21 +93,39 @@ def message(snap: dict, **extra) -> dict:
     return out
 
 
-class Timing:
-    """Rolling per-tick timings (ms) and counters of the control loop."""
+class RollingWindow:
+    """The last ``size`` rows of named per-tick values (a ring buffer): ``add(*values)`` in the
+    order of ``names``; each name is also an attribute, the ring's column (unordered)."""
+
+    def __init__(self, size: int, names: tuple[str, ...]):
+        self.size, self.names = size, names
+        self.data = np.zeros((len(names), size))
+        self.n = 0                               # values added so far (the ring keeps the last size)
+        for i, name in enumerate(names):
+            setattr(self, name, self.data[i])
+
+    def add(self, *values: float) -> None:
+        self.data[:, self.n % self.size] = values
+        self.n += 1
+
+    def window(self, last: int | None = None) -> np.ndarray:
+        """The last ``last`` rows (default and at most: the ring), oldest first, shape (names, m)."""
+        m = min(self.n, self.size if last is None else min(last, self.size))
+        return self.data[:, np.arange(self.n - m, self.n) % self.size]
+
+
+class Timing(RollingWindow):
+    """Rolling per-tick timings (ms) and counters of the control loop: ``tick`` (the session's
+    tick), ``loop`` (frame received → command published), ``retargeting``."""
 
     def __init__(self, dt: float):
+        super().__init__(STATS_WINDOW, ("tick", "loop", "retargeting"))
         self.dt_ms = dt * 1e3
-        self.tick = np.zeros(STATS_WINDOW)       # ControlPipeline.tick
-        self.loop = np.zeros(STATS_WINDOW)       # frame received → command published
-        self.retargeting = np.zeros(STATS_WINDOW)
-        self.n = self.misses = 0
+        self.misses = 0
         self.arrivals: deque = deque(maxlen=501)
 
     def add(self, tick_ms: float, loop_ms: float, retargeting_ms: float) -> None:
-        i = self.n % STATS_WINDOW
-        self.tick[i], self.loop[i], self.retargeting[i] = tick_ms, loop_ms, retargeting_ms
-        self.n += 1
+        super().add(tick_ms, loop_ms, retargeting_ms)
         if loop_ms > self.dt_ms:
             self.misses += 1
 
@@ -118,11 +137,10 @@ class Timing:
         frame received → command sent. Raises ValueError naming ``last`` when it is not ≥ 1."""
         if last is not None and (isinstance(last, bool) or not isinstance(last, int) or last < 1):
             raise ValueError(f"last: a number of ticks ≥ 1 is required, got {last!r}")
-        m = min(self.n, STATS_WINDOW if last is None else min(last, STATS_WINDOW))
+        t, lp, r = self.window(last)
+        m = t.size
         if m == 0:
             return {"ticks": 0}
-        idx = (np.arange(self.n - m, self.n) % STATS_WINDOW)
-        t, lp, r = self.tick[idx], self.loop[idx], self.retargeting[idx]
         span = self.arrivals[-1] - self.arrivals[0] if len(self.arrivals) > 1 else 0.0
         out = {"ticks": self.n, "deadline_misses": self.misses, "window": m,
                "window_misses": int(np.count_nonzero(lp > self.dt_ms)),
