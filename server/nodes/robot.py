@@ -26,6 +26,7 @@ import numpy as np
 
 from server.bus import Bus, Latest, query_json, serve_queries
 from server.nodes.commands import first_error
+from server.nodes.state import RollingWindow
 from server.protocol import (
     COMMAND_MAGIC,
     FLAG_FELL,
@@ -33,9 +34,13 @@ from server.protocol import (
     LINK_TIMEOUT_S,
     PROTOCOL,
     SENSOR_MAGIC,
+    EffectorDescription,
     FrameError,
     FrameWriter,
+    RobotDescription,
     SensorLayout,
+    SensorLayoutDescription,
+    WorldMessage,
     error_reply,
     floats,
     ok_reply,
@@ -49,24 +54,17 @@ COMMAND_WAIT_S = 0.0003  # s into a period to wait for the command answering the
 RESYNC_LAG = 0.5          # periods behind schedule after which the schedule restarts from now (counted)
 
 
-class TickStats:
-    """Rolling timings of the last ``size`` ticks (ms)."""
+class TickStats(RollingWindow):
+    """Rolling timings of the last ``size`` periods (ms): ``work`` (step + publish), ``jitter``
+    (period start lateness)."""
 
     def __init__(self, size: int = 5000):
-        self.work = np.zeros(size)
-        self.jitter = np.zeros(size)
-        self.n = 0
-
-    def add(self, work_ms: float, jitter_ms: float) -> None:
-        i = self.n % len(self.work)
-        self.work[i], self.jitter[i] = work_ms, jitter_ms
-        self.n += 1
+        super().__init__(size, ("work", "jitter"))
 
     def summary(self) -> dict:
-        m = min(self.n, len(self.work))
-        if m == 0:
+        w, j = self.window()
+        if w.size == 0:
             return {"work_ms_p50": None, "work_ms_p99": None, "jitter_ms_p99": None}
-        w, j = self.work[:m], self.jitter[:m]
         return {"work_ms_p50": float(np.median(w)), "work_ms_p99": float(np.percentile(w, 99)),
                 "jitter_ms_p99": float(np.percentile(j, 99))}
 
@@ -123,16 +121,17 @@ class RobotNode:
     # --- descriptions ---------------------------------------------------------------------
     def info(self) -> dict:
         r = self.robot
-        return {"protocol": PROTOCOL, "robot": r.name, "joint_names": list(r.joint_names),
-                "effectors": [{"name": n, "kind": e.kind, "size": e.size, "support": e.support,
-                               "normal_force": [e.normal_force_min, e.normal_force_max]}
-                              for n, e in r.effectors.items()],
-                "sensor_layout": self.layout.describe(), "control_dt": self.dt, "epoch": self.epoch,
-                "scenario": self.scenario.name if self.scenario is not None else None}
+        return RobotDescription(
+            protocol=PROTOCOL, robot=r.name, joint_names=list(r.joint_names),
+            effectors=[EffectorDescription(name=n, kind=e.kind, size=e.size, support=e.support,
+                                           normal_force=(e.normal_force_min, e.normal_force_max))
+                       for n, e in r.effectors.items()],
+            sensor_layout=SensorLayoutDescription.model_validate(self.layout.describe()), control_dt=self.dt,
+            epoch=self.epoch, scenario=self.scenario.name if self.scenario is not None else None).to_json()
 
     def world(self) -> dict:
         objs = [o.model_dump(mode="json") for o in (self.scenario.world if self.scenario is not None else [])]
-        return {"protocol": PROTOCOL, "world": objs}
+        return WorldMessage(protocol=PROTOCOL, world=objs).to_json()
 
     def status(self) -> dict:
         age = None if self.last_command_time is None else time.monotonic() - self.last_command_time
