@@ -74,7 +74,10 @@ class ControlPipeline:
         self.estimator.reset()
         self.torque_limits.reset()
         self.torque_filter.reset()
-        self.command = self.retargeter.state.q[7:].copy()
+        st = self.retargeter.state
+        self.command = st.q[7:].copy()
+        if self.robot.control.initial_command == "flexible":
+            self.command += st.torques / self.robot.stiffness
         self._start_mode()
         self._transfer_from = None             # nothing to blend from after a reset
 

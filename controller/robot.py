@@ -113,6 +113,10 @@ class ControllerConfig:
     init_iterations: int
     plane: ContactControlConfig
     point: ContactControlConfig
+    #: the joint command after a reset: ``"posture"`` θ = q^d (the servos start at the posture, the
+    #: joints sag by K⁻¹τ until the controller has wound its offset up), ``"flexible"`` θ = q^d + K⁻¹τ^d
+    #: (the command that holds q^d under the retargeted wrenches: needed where K is soft, e.g. G1)
+    initial_command: Literal["posture", "flexible"] = "posture"
 
     def for_kind(self, kind: str) -> ContactControlConfig:
         return self.plane if kind == "plane" else self.point
@@ -125,6 +129,8 @@ def _controller_config(c: dict) -> ControllerConfig:
         kinds[kind] = ContactControlConfig(**{f: (tuple(v) if isinstance(v, list) else float(v)) for f, v in k.items()})
     scalars = {f: v for f, v in c.items() if f not in ("plane", "point")}
     scalars["init_iterations"] = int(scalars.get("init_iterations", 3))
+    if scalars.get("initial_command", "posture") not in ("posture", "flexible"):
+        raise RobotConfigError(f"controller.initial_command: {scalars['initial_command']!r} is not 'posture' or 'flexible'")
     try:
         return ControllerConfig(**scalars, **kinds)
     except TypeError as err:
