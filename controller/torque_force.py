@@ -25,7 +25,6 @@ import pinocchio as pin
 
 from controller.robot import Robot, RobotConfigError
 
-SOURCES = ("ft", "joint_torques")
 LOCAL = pin.ReferenceFrame.LOCAL
 
 
@@ -62,18 +61,7 @@ class JointTorqueForce:
 
 
 def torque_force_estimators(robot: Robot) -> dict[str, JointTorqueForce]:
-    """The effectors whose config says ``force_source = "joint_torques"``, with their estimator."""
-    out: dict[str, JointTorqueForce] = {}
-    for e in (robot.raw or {}).get("effectors", []):
-        name = e.get("name")
-        source = e.get("force_source", "ft")
-        if source not in SOURCES:
-            raise RobotConfigError(f"effectors[{name}].force_source: {source!r} is not one of {', '.join(SOURCES)}")
-        if source == "joint_torques":
-            joints = e.get("force_joints")
-            if not isinstance(joints, list) or not all(isinstance(j, str) for j in joints):
-                raise RobotConfigError(f"effectors[{name}].force_joints: a list of joint names is required")
-            out[name] = JointTorqueForce(robot, name, joints)
-        elif "force_joints" in e:
-            raise RobotConfigError(f"effectors[{name}].force_joints: only with force_source = 'joint_torques'")
-    return out
+    """The effectors whose config says ``force_source = "joint_torques"``, with their estimator
+    (``force_source`` / ``force_joints`` are checked when the config is read: controller/robot_config.py)."""
+    return {e.name: JointTorqueForce(robot, e.name, list(e.force_joints))
+            for e in robot.effectors.values() if e.force_source == "joint_torques"}

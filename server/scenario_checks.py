@@ -6,7 +6,6 @@ facts they read (:class:`RobotInfo`), and the error every scenario check raises
 from __future__ import annotations
 
 import difflib
-import tomllib
 from dataclasses import dataclass, field
 from functools import cached_property, lru_cache
 from pathlib import Path
@@ -14,7 +13,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from controller.robot import ROBOTS_DIR, RobotConfigError, load_robot
+from controller.robot import RobotConfigError, load_robot
+from controller.robot_config import read_config, shipped
 
 if TYPE_CHECKING:
     from server.scenario import Scenario
@@ -52,16 +52,18 @@ class RobotInfo:
 
     @classmethod
     def from_config(cls, name: str) -> RobotInfo:
-        path = Path(name) if Path(name).suffix else ROBOTS_DIR / f"{name}.toml"
-        if not path.exists():
-            shipped = ", ".join(sorted(p.stem for p in ROBOTS_DIR.glob("*.toml")))
-            raise ScenarioError([("robot", f"unknown robot {name!r} (shipped: {shipped})")])
-        with open(path, "rb") as f:
-            cfg = tomllib.load(f)
-        effs = {e["name"]: EffectorInfo(e["kind"], bool(e.get("support", e["kind"] == "plane")),
-                                        tuple(float(x) for x in e["normal_force"])) for e in cfg["effectors"]}
-        vmax = cfg["commands"]["max_velocity"]
-        return cls(str(cfg.get("name", name)), effs, float(vmax[0]), float(vmax[1]), config=path)
+        """From a robot config file or shipped name, read once (:func:`controller.robot_config.read_config`)
+        without building the model."""
+        try:
+            cfg = read_config(name)
+        except FileNotFoundError:
+            raise ScenarioError([("robot", f"unknown robot {name!r} (shipped: {', '.join(shipped())})")]) from None
+        except RobotConfigError as exc:
+            raise ScenarioError([("robot", f"robot config {name!r}: {exc}")]) from None
+        effs = {n: EffectorInfo(e.kind, e.support, (e.normal_force_min, e.normal_force_max))
+                for n, e in cfg.effectors.items()}
+        vmax = cfg.commands.max_velocity
+        return cls(cfg.name, effs, float(vmax[0]), float(vmax[1]), config=cfg.path)
 
     @classmethod
     def from_robot(cls, robot) -> RobotInfo:

@@ -1,4 +1,4 @@
-"""The MuJoCo world: Talos built from the controller's robot description, sensors, environments.
+"""The MuJoCo world: the robot built from the controller's robot description, sensors, environments.
 
 Public API: :class:`Simulation` (commands in, sensor readings out), :func:`build_model` (the MjSpec /
 MjModel for inspection), the scenario input types of :mod:`sim.spec`, and the output dataclasses.

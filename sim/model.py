@@ -4,9 +4,10 @@
 places every effector element at the Pinocchio frame placement relative to its parent joint, so the
 two models share joints, links and effector frames by construction:
 
-- a free joint on the root link; the 32 URDF joints; URDF inertias (``balanceinertia``);
+- a free joint on the root link; the URDF's joints; URDF inertias (``balanceinertia``);
 - one **position servo** per actuated joint: ``kp`` = configured stiffness K (× ``stiffness_scale``),
-  damping ratio ``SimOptions.servo_dampratio``, ``forcerange`` = ± URDF effort, rotor armature
+  ``kv`` = the config's ``[joints.damping]`` if it has one, else ``kp · servo_damping_time`` (or the
+  damping ratio ``SimOptions.servo_dampratio``); a scenario's ``servo_damping_time`` overrides both, ``forcerange`` = ± URDF effort, rotor armature
   ``rotorInertia · gear²`` from the SRDF on the joint; joint dry friction off, URDF viscous damping kept;
 - a thin **box** on each sole (``plane`` effector): the configured sole rectangle, between the sole
   plane and ``sole_thickness`` above it, so the sole frame is at the contact surface;
@@ -225,7 +226,9 @@ def _add_servos(spec: mujoco.MjSpec, robot, opts: SimOptions, err: ModelError) -
         a = spec.add_actuator()
         a.name, a.target, a.trntype = j, j, mujoco.mjtTrn.mjTRN_JOINT
         kp = float(robot.stiffness[i] * scale[i])
-        if damping_time is not None:
+        if err.servo_damping_time is None and robot.damping is not None:
+            a.set_to_position(kp=kp, kv=float(robot.damping[i]))      # the config's servo D gain
+        elif damping_time is not None:
             a.set_to_position(kp=kp, kv=kp * damping_time)
         else:
             a.set_to_position(kp=kp, dampratio=opts.servo_dampratio)

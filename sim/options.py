@@ -1,7 +1,7 @@
 """Simulation settings: physics, the joint servos, contacts, fall detection.
 
-Defaults suit Talos; a robot config may override any field in a ``[sim]`` table (same names), and a
-caller may override them again with keyword arguments (:meth:`SimOptions.from_robot`).
+Defaults are generic; a robot config overrides any field in its ``[sim]`` table (same names: the
+fall height and the body aliases are robot-specific, talos.toml and g1.toml set them), and a caller may override them again with keyword arguments (:meth:`SimOptions.from_robot`).
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ class SimOptions:
     #: constant in s. When None, ``servo_dampratio`` is used instead (MuJoCo ``dampratio``).
     servo_damping_time: float | None = 0.05
     servo_dampratio: float = 1.0
-    #: kg·m², rotor armature of joints the SRDF gives no ``rotor_params`` for (the grippers on Talos).
+    #: kg·m², rotor armature of joints the SRDF gives no ``rotor_params`` for (e.g. Talos's grippers).
     default_armature: float = 0.01
     floor_friction: float = 1.0
     #: Contact softness (MuJoCo solref ``[timeconst, dampratio]`` and solimp), used by every contact
@@ -33,15 +33,14 @@ class SimOptions:
     body_collisions: bool = True
     visual_meshes: bool = False        # add the URDF visuals (group 2, no collision) for rendering
     fall_height: float = 0.6           # m, the base below this height means a fall
-    #: Aliases accepted by disturbances, alias -> URDF link.
-    body_aliases: dict[str, str] = field(default_factory=lambda: {
-        "torso": "torso_2_link", "pelvis": "base_link", "base": "base_link"})
+    #: Aliases accepted by disturbances, alias -> URDF link (``torso``, ``pelvis``, ``base``: the config's).
+    body_aliases: dict[str, str] = field(default_factory=dict)
 
     @classmethod
     def from_robot(cls, robot, **overrides) -> SimOptions:
         """Defaults, then the robot config's ``[sim]`` table, then ``overrides``."""
         names = {f.name for f in dataclasses.fields(cls)}
-        cfg = dict((robot.raw or {}).get("sim", {}))
+        cfg = dict(robot.config.sim if robot.config is not None else {})
         unknown = sorted(set(cfg) - names)
         if unknown:
             raise ValueError(f"sim: unknown key(s) {unknown} in the robot config; known: {sorted(names)}")

@@ -39,7 +39,7 @@ def _format(err: ValidationError, where: str) -> str:
 
 def plant_presets(robot) -> tuple[dict[str, ModelError], str]:
     """The robot config's plant presets (validated) and the default preset's name."""
-    cfg = dict((getattr(robot, "raw", None) or {}).get("plant", {}))
+    cfg = dict(robot.config.plant if robot.config is not None else {})
     unknown = sorted(set(cfg) - set(PLANT_KEYS))
     if unknown:
         raise ValueError(f"plant: unknown key(s) {unknown} in the robot config; known: {list(PLANT_KEYS)}")

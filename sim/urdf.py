@@ -104,9 +104,8 @@ def find_srdf(robot) -> Path | None:
     """The robot's SRDF: ``model.srdf`` in the robot config (relative to the distribution's share
     directory, like ``model.urdf``), else the single ``*.srdf`` in a ``srdf/`` folder next to the
     URDF's folder (example-robot-data's layout), else None."""
-    mcfg = robot.raw.get("model", {}) if robot.raw else {}
-    if "srdf" in mcfg:
-        return Path(robot.package_dir) / mcfg["distribution"] / mcfg["srdf"]
+    if robot.srdf_path is not None:
+        return Path(robot.srdf_path)
     candidates = sorted((Path(robot.urdf_path).parent.parent / "srdf").glob("*.srdf"))
     return candidates[0] if len(candidates) == 1 else None
 

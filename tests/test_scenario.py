@@ -314,7 +314,7 @@ def test_override_force_needs_contacts_in_the_problem():
 
 def test_unknown_robot_is_rejected():
     errs = errors_of(base(robot="atlas"))
-    assert errs == {"robot": "unknown robot 'atlas' (shipped: talos)"}
+    assert errs == {"robot": "unknown robot 'atlas' (shipped: g1, talos)"}
 
 
 def test_numbers_given_as_strings_are_rejected():
