@@ -7,7 +7,8 @@ two models share joints, links and effector frames by construction:
 - a free joint on the root link; the URDF's joints; URDF inertias (``balanceinertia``);
 - one **position servo** per actuated joint: ``kp`` = configured stiffness K (× ``stiffness_scale``),
   ``kv`` = the config's ``[joints.damping]`` if it has one, else ``kp · servo_damping_time`` (or the
-  damping ratio ``SimOptions.servo_dampratio``); a scenario's ``servo_damping_time`` overrides both, ``forcerange`` = ± URDF effort, rotor armature
+  damping ratio ``SimOptions.servo_dampratio``); a scenario's ``servo_damping_time`` overrides both,
+  ``forcerange`` = ± URDF effort, rotor armature
   ``rotorInertia · gear²`` from the SRDF on the joint; joint dry friction off, URDF viscous damping kept;
 - a thin **box** on each sole (``plane`` effector): the configured sole rectangle, between the sole
   plane and ``sole_thickness`` above it, so the sole frame is at the contact surface;

@@ -1,7 +1,8 @@
 """Simulation settings: physics, the joint servos, contacts, fall detection.
 
 Defaults are generic; a robot config overrides any field in its ``[sim]`` table (same names: the
-fall height and the body aliases are robot-specific, talos.toml and g1.toml set them), and a caller may override them again with keyword arguments (:meth:`SimOptions.from_robot`).
+fall height and the body aliases are robot-specific, talos.toml and g1.toml set them), and a caller may
+override them again with keyword arguments (:meth:`SimOptions.from_robot`).
 """
 
 from __future__ import annotations
