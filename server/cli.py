@@ -1,13 +1,14 @@
 """The ``seiko`` command line.
 
-    seiko scenario run FILE_OR_NAME [--controller kinematic] [--record OUT.rrd] [--metrics OUT.json]
-                                    [--duration S] [--no-meshes]
+    seiko scenario run FILE_OR_NAME [--robot NAME|PATH] [--controller kinematic] [--record OUT.rrd]
+                                    [--metrics OUT.json] [--duration S] [--no-meshes]
     seiko scenario list
     seiko scenario validate FILE_OR_NAME
-    seiko run [--scenario NAME|FILE] [--controller seiko|admittance|open_loop] [--host 127.0.0.1]
+    seiko run [--robot NAME|PATH] [--scenario NAME|FILE] [--controller seiko|admittance|open_loop] [--host 127.0.0.1]
               [--record OUT.rrd] [--zenoh-config FILE] [--api-port 8000] [--web-port 8080] [--rerun-serve]
     seiko bus | robot | control | recorder | api | web     (one node of the live service, see server/live.py)
-    seiko grid GRID [--results OUT.jsonl] [--scheduler tcp://HOST:PORT] [--workers N] [--fresh] [--quiet]
+    seiko grid GRID [--robot NAME|PATH] [--results OUT.jsonl] [--scheduler tcp://HOST:PORT] [--workers N]
+                    [--fresh] [--quiet]
     seiko grid report RESULTS [--grid GRID] [--out DIR] [--docs PAGE.md]
 
 Exit codes: 0 success, 2 a bad scenario, argument or unavailable controller (one line per error,
@@ -27,6 +28,7 @@ from collections.abc import Callable  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 EXIT_OK, EXIT_FAILURE, EXIT_USAGE = 0, 1, 2
+ROBOT_HELP = "robot: a shipped name (talos, g1) or a config file (default: the scenario's robot, else talos)"
 
 
 class UsageError(Exception):
@@ -42,6 +44,8 @@ def _add_scenario(sub: argparse._SubParsersAction) -> None:
     run.add_argument("--controller", choices=("kinematic", "open_loop", "admittance", "seiko"),
                      help="override the scenario's controller, its controller events included (a scenario "
                           "that switches mid-run keeps its start and switches to this mode)")
+    run.add_argument("--robot", metavar="NAME|PATH",
+                     help=ROBOT_HELP)
     run.add_argument("--plant", metavar="PRESET",
                      help="simulated-robot preset of the robot config (ideal, realistic): sets the scenario's "
                           "model_error.preset, its other model_error keys still apply (docs/scenarios.md)")
@@ -66,7 +70,7 @@ def cmd_scenario_run(args) -> int:
 
     if args.duration is not None and not (args.duration > 0 and args.duration < float("inf")):
         raise UsageError(f"--duration: must be a finite number > 0 s, got {args.duration}")
-    scenario = load_scenario(args.scenario)
+    scenario = load_scenario(args.scenario, robot=args.robot)
     if args.controller is not None:   # replaces the file's mode and its controller events' modes
         scenario = scenario.with_controller(args.controller)
     if args.plant is not None:        # the preset; the file's other model_error keys stay
@@ -189,6 +193,8 @@ def _add_live(sub: argparse._SubParsersAction) -> None:
     run = sub.add_parser("run", help="the live service on this machine: robot, control, recorder, API, web UI")
     run.add_argument("--scenario", metavar="NAME|FILE", help="world, initial contacts and events of a scenario")
     run.add_argument("--controller", choices=LIVE_MODES, default="seiko", help="controller mode (default: %(default)s)")
+    run.add_argument("--robot", metavar="NAME|PATH",
+                     help=ROBOT_HELP)
     run.add_argument("--host", default="127.0.0.1", help="address of the API and web UI (default: %(default)s)")
     run.add_argument("--record", metavar="OUT.rrd", type=Path, help="record the live state from the start")
     run.add_argument("--zenoh-config", metavar="FILE", type=Path, help="Zenoh JSON5 config for every node (no hub)")
@@ -216,7 +222,7 @@ def _add_live(sub: argparse._SubParsersAction) -> None:
     def node(name: str, help: str, scenario: bool = True):
         p = sub.add_parser(name, help=help)
         add_bus_arguments(p)
-        p.add_argument("--robot", default="talos", help="robot config (default: %(default)s)")
+        p.add_argument("--robot", metavar="NAME|PATH", help=ROBOT_HELP)
         if scenario:
             p.add_argument("--scenario", metavar="NAME|FILE", help="world, model error, initial contacts and events")
         p.set_defaults(func=_live(name))
@@ -255,7 +261,8 @@ def _add_grid(sub: argparse._SubParsersAction) -> None:
     p.add_argument("grid", metavar="GRID|report", help="a grid file or shipped grid name (fig7), or `report`")
     p.add_argument("results_arg", metavar="RESULTS", nargs="?", help="(report) the results file")
     p.add_argument("--results", metavar="OUT.jsonl", type=Path,
-                   help="results file (default: out/grids/<grid>.jsonl)")
+                   help="results file (default: out/grids/<grid>.jsonl; out/grids/<grid>_<robot>.jsonl with --robot)")
+    p.add_argument("--robot", metavar="NAME|PATH", help="run the grid's scenario on this robot (default: the grid's)")
     p.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="submit to a running Dask scheduler "
                    "(default: a LocalCluster of one single-threaded worker process per core)")
     p.add_argument("--workers", type=int, help="LocalCluster worker processes (default: the number of cores)")
@@ -284,7 +291,11 @@ def cmd_grid(args) -> int:
     if args.workers is not None and args.workers < 1:
         raise UsageError(f"--workers: must be ≥ 1, got {args.workers}")
     grid = load_grid(args.grid)
-    results = args.results or Path("out/grids") / f"{grid.name}.jsonl"
+    stem = grid.name
+    if args.robot is not None:
+        grid = grid.model_copy(update={"scenario": {**grid.scenario, "robot": args.robot}})
+        stem = f"{grid.name}_{Path(args.robot).stem}"
+    results = args.results or Path("out/grids") / f"{stem}.jsonl"
 
     def values(text: str | None, what: str):
         if text is None:

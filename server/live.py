@@ -69,11 +69,19 @@ def realtime_process(policy: str = "fifo") -> str:
     return "normal priority"
 
 
-def _scenario(name):
+def _scenario(name, robot=None):
     if name is None:
         return None
     from server.scenario import load_scenario
-    return load_scenario(name)
+    return load_scenario(name, robot=robot)
+
+
+def robot_name(args) -> str:
+    """The robot of a node or of ``seiko run``: ``--robot``, else the ``--scenario``'s, else talos."""
+    if getattr(args, "robot", None):
+        return args.robot
+    scenario = _scenario(getattr(args, "scenario", None))
+    return scenario.robot if scenario is not None else "talos"
 
 
 # --- one node per process ------------------------------------------------------------------------
@@ -96,7 +104,8 @@ def _loop_node(name: str, args):
     from server.bus import bus_from_args
     priority = realtime_process(args.realtime)
     stop = stop_on_signals()
-    robot, scenario = load_robot(args.robot), _scenario(args.scenario)
+    name = robot_name(args)
+    robot, scenario = load_robot(name), _scenario(args.scenario, robot=name)
     return priority, stop, robot, scenario, bus_from_args(name, args)
 
 
@@ -137,7 +146,7 @@ def cmd_recorder(args) -> int:
     from server.nodes.recorder import RecorderNode, warm_up
     from server.recording import Serve
     stop = stop_on_signals()
-    robot = load_robot(args.robot)
+    robot = load_robot(robot_name(args))
     warm = warm_up(robot, not args.no_meshes)
     bus = bus_from_args("recorder", args)
     serve = Serve(args.rerun_grpc_port, args.rerun_web_port) if args.rerun_serve else None
@@ -187,7 +196,7 @@ def cmd_api(args) -> int:
     from server.bus import bus_from_args
     from server.scenario import RobotInfo
     bus = bus_from_args("api", args)
-    app = create_app(Bridge(bus), robot=RobotInfo.from_config(args.robot), token=token,
+    app = create_app(Bridge(bus), robot=RobotInfo.from_config(robot_name(args)), token=token,
                      recordings_dir=args.recordings_dir)
     say("api", f"http://{args.host}:{args.port}/api (OpenAPI: http://{args.host}:{args.port}/docs)"
                + (", every request needs the token" if token else ""))
@@ -207,7 +216,7 @@ def web_available() -> bool:
 
 def web_argv(args) -> list[str]:
     """The arguments ``web.app.main`` receives (see docs/protocol.md, *Nodes*)."""
-    out = ["--host", args.host, "--port", str(args.port), "--prefix", args.prefix]
+    out = ["--host", args.host, "--port", str(args.port), "--prefix", args.prefix, "--robot", robot_name(args)]
     if args.zenoh_config is not None:
         return out + ["--zenoh-config", str(args.zenoh_config)]
     for ep in args.connect or []:
@@ -262,7 +271,7 @@ class Child:
 
 
 def children(args, endpoint: str, token_file=None) -> list[Child]:
-    bus = ["--prefix", args.prefix, "--connect", endpoint]
+    bus = ["--prefix", args.prefix, "--connect", endpoint, "--robot", robot_name(args)]
     scn = ["--scenario", args.scenario] if args.scenario else []
     rt = ["--realtime", args.realtime]
     out = [Child("robot", ["robot", *bus, *scn, *rt]),
@@ -288,7 +297,7 @@ def cmd_run(args) -> int:
         raise UsageError(f"--host {args.host} is not a loopback address: give --api-token-file FILE or set "
                          f"{TOKEN_ENV}")
     if args.scenario:
-        _scenario(args.scenario)                    # refuse a bad scenario before starting anything
+        _scenario(args.scenario, robot=args.robot)  # refuse a bad scenario before starting anything
     os.environ.pop(TOKEN_ENV, None)                 # no child sees it in its environment...
     token_file = write_token_file(token) if token else None   # ...the api reads it from a 0600 file
     try:

@@ -31,6 +31,7 @@ from pydantic import (
 )
 
 import scenarios as _shipped
+from controller.robot_config import shipped
 from server.scenario_checks import EffectorInfo, RobotInfo, ScenarioError, check_scenario
 from sim.spec import Disturbance, ModelError, WorldObject
 
@@ -290,8 +291,10 @@ class _UniqueKeyLoader(yaml.SafeLoader):
         return super().construct_mapping(node, deep)
 
 
-def parse_yaml(text: str, info: RobotInfo | None = None, source: str | None = None) -> Scenario:
-    """Parse and validate scenario YAML text."""
+def parse_yaml(text: str, info: RobotInfo | None = None, source: str | None = None,
+               robot: str | None = None) -> Scenario:
+    """Parse and validate scenario YAML text; ``robot`` (a robot name or config path) replaces the
+    file's ``robot:`` key before validation."""
     try:
         data = yaml.load(text, Loader=_UniqueKeyLoader)  # noqa: S506 (a SafeLoader subclass)
     except yaml.YAMLError as exc:
@@ -299,6 +302,8 @@ def parse_yaml(text: str, info: RobotInfo | None = None, source: str | None = No
         where = f"line {mark.line + 1}, column {mark.column + 1}" if mark is not None else "yaml"
         problem = getattr(exc, "problem", None) or str(exc)
         raise ScenarioError([(where, f"invalid YAML: {problem}")], source) from None
+    if robot is not None and isinstance(data, dict):
+        data = {**data, "robot": str(robot)}
     return parse_scenario(data, info, source)
 
 
@@ -320,10 +325,11 @@ def resolve(name_or_path: str | Path) -> Path:
     return resolve_shipped(name_or_path, SCENARIOS_DIR, "scenario")
 
 
-def load_scenario(name_or_path: str | Path, info: RobotInfo | None = None) -> Scenario:
-    """Load and validate a scenario by shipped name or file path."""
+def load_scenario(name_or_path: str | Path, info: RobotInfo | None = None, robot: str | None = None) -> Scenario:
+    """Load and validate a scenario by shipped name (``foot_lift``, ``g1/foot_lift``) or file path;
+    ``robot`` overrides the file's ``robot:`` (``seiko scenario run --robot``)."""
     path = resolve(name_or_path)
-    return parse_yaml(path.read_text(encoding="utf-8"), info, source=str(path))
+    return parse_yaml(path.read_text(encoding="utf-8"), info, source=str(path), robot=robot)
 
 
 @dataclass(frozen=True)
@@ -334,13 +340,16 @@ class ScenarioInfo:
 
 
 def list_scenarios() -> list[ScenarioInfo]:
-    """The shipped scenarios (``scenarios/*.yaml``), sorted by name, with their descriptions."""
+    """The shipped scenarios (``scenarios/*.yaml``, and per robot ``scenarios/<robot>/*.yaml`` named
+    ``<robot>/<name>``), sorted by name, with their descriptions."""
     out = []
-    for path in sorted(SCENARIOS_DIR.glob("*.yaml")):
+    per_robot = [p for robot in shipped() for p in sorted((SCENARIOS_DIR / robot).glob("*.yaml"))]
+    for path in sorted(SCENARIOS_DIR.glob("*.yaml")) + per_robot:
         try:
             data = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
             desc = str(data.get("description", "")).strip()
         except (yaml.YAMLError, AttributeError) as exc:
             desc = f"(unreadable: {exc})"
-        out.append(ScenarioInfo(path.stem, " ".join(desc.split()), path))
+        name = path.relative_to(SCENARIOS_DIR).with_suffix("").as_posix()
+        out.append(ScenarioInfo(name, " ".join(desc.split()), path))
     return out

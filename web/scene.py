@@ -62,8 +62,10 @@ class SceneView:
                         f"/cop/{name}/{kind}", radius=0.012 if kind == "measured" else 0.009, color=rgb,
                         visible=False, cast_shadow=False)
         self.targets = TargetGizmos(server, list(robot.effectors), send)
-        server.initial_camera.position = (2.1, -1.7, 1.55)
-        server.initial_camera.look_at = (0.15, 0.0, 0.75)
+        # the camera frames the robot at its size: the view is set for a base 1.05 m above the soles
+        s = float(robot.q_default[2]) / 1.05
+        server.initial_camera.position = (2.1 * s, -1.7 * s, 1.55 * s)
+        server.initial_camera.look_at = (0.15 * s, 0.0, 0.75 * s)
 
     # --- world -------------------------------------------------------------------------------------
     def set_world(self, objects: list[dict]) -> None:
