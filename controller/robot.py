@@ -1,6 +1,6 @@
 """Robot description: the Pinocchio model plus everything robot-specific from a config file.
 
-A robot is one TOML file (see ``controller/robots/talos.toml``). The algorithm code only sees
+A robot is one TOML file in ``controller/robots/`` (docs/adding_a_robot.md). The algorithm code only sees
 :class:`Robot` and :class:`EffectorConfig`; no robot name appears anywhere else.
 
 Conventions (``docs/conventions.md``): Pinocchio configuration layout
@@ -31,6 +31,7 @@ from controller.robot_config import (  # noqa: F401 - the config types are part 
     parse_config,
     read_config,
 )
+from controller.robots import DEFAULT_ROBOT
 
 
 @dataclass
@@ -136,8 +137,8 @@ def _effort(urdf_effort: np.ndarray, table: dict, joint_names: list[str]) -> np.
     return out
 
 
-def load_robot(name_or_path: str | Path = "talos") -> Robot:
-    """Load a robot from a config file path or the name of a shipped config (``talos``, ``g1``)."""
+def load_robot(name_or_path: str | Path = DEFAULT_ROBOT) -> Robot:
+    """Load a robot from a config file path or the name of a shipped config (``controller/robots/``)."""
     path = config_path(name_or_path)
     with open(path, "rb") as f:
         cfg = tomllib.load(f)

@@ -117,7 +117,7 @@ class ControllerConfig:
     point: ContactControlConfig
     #: the joint command after a reset: ``"posture"`` θ = q^d (the servos start at the posture, the
     #: joints sag by K⁻¹τ until the controller has wound its offset up), ``"flexible"`` θ = q^d + K⁻¹τ^d
-    #: (the command that holds q^d under the retargeted wrenches: needed where K is soft, e.g. G1)
+    #: (the command that holds q^d under the retargeted wrenches: needed where K is soft)
     initial_command: Literal["posture", "flexible"] = "posture"
 
     def for_kind(self, kind: str) -> ContactControlConfig:
@@ -178,7 +178,7 @@ class RobotConfig:
 
 
 def config_path(name_or_path: str | Path) -> Path:
-    """The file of a robot: a path, or the name of a shipped config (``talos``, ``g1``)."""
+    """The file of a robot: a path, or the name of a shipped config (``controller/robots/NAME.toml``)."""
     path = Path(name_or_path)
     if not path.suffix:
         path = ROBOTS_DIR / f"{name_or_path}.toml"

@@ -1,5 +1,5 @@
 """A point contact's force estimated from measured joint torques (reference implementation §5.3
-step 3: Talos's ball hand has no force sensor; its force comes from 4 arm joint torques).
+step 3: a hand without a force sensor; its force comes from 4 arm joint torques).
 
 Quasi-static balance of the chosen joints j (rows of the joint-space equilibrium, no inertia):
 ``τ_j + J_jᵀ f = g_j(q)``, so ``J_jᵀ f = g_j(q) − τ_j`` solved in least squares for ``f``:

@@ -28,7 +28,8 @@ from collections.abc import Callable  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 EXIT_OK, EXIT_FAILURE, EXIT_USAGE = 0, 1, 2
-ROBOT_HELP = "robot: a shipped name (talos, g1) or a config file (default: the scenario's robot, else talos)"
+ROBOT_HELP = ("robot: a shipped name (controller/robots/) or a config file (default: the scenario's robot, "
+              "else controller.robots.DEFAULT_ROBOT)")
 
 
 class UsageError(Exception):

@@ -77,11 +77,12 @@ def _scenario(name, robot=None):
 
 
 def robot_name(args) -> str:
-    """The robot of a node or of ``seiko run``: ``--robot``, else the ``--scenario``'s, else talos."""
+    """The robot of a node or of ``seiko run``: ``--robot``, else the ``--scenario``'s, else the default."""
+    from controller.robots import DEFAULT_ROBOT
     if getattr(args, "robot", None):
         return args.robot
     scenario = _scenario(getattr(args, "scenario", None))
-    return scenario.robot if scenario is not None else "talos"
+    return scenario.robot if scenario is not None else DEFAULT_ROBOT
 
 
 # --- one node per process ------------------------------------------------------------------------

@@ -32,6 +32,7 @@ from pydantic import (
 
 import scenarios as _shipped
 from controller.robot_config import shipped
+from controller.robots import DEFAULT_ROBOT
 from server.scenario_checks import EffectorInfo, RobotInfo, ScenarioError, check_scenario
 from sim.spec import Disturbance, ModelError, WorldObject
 
@@ -173,7 +174,7 @@ class Scenario(_Model):
 
     name: str
     description: str = ""
-    robot: str = "talos"
+    robot: str = DEFAULT_ROBOT
     duration: Positive
     controller: Literal[CONTROLLERS] = "kinematic"
     world: list[WorldObject] = []
@@ -326,7 +327,7 @@ def resolve(name_or_path: str | Path) -> Path:
 
 
 def load_scenario(name_or_path: str | Path, info: RobotInfo | None = None, robot: str | None = None) -> Scenario:
-    """Load and validate a scenario by shipped name (``foot_lift``, ``g1/foot_lift``) or file path;
+    """Load and validate a scenario by shipped name (``foot_lift``, ``<robot>/foot_lift``) or file path;
     ``robot`` overrides the file's ``robot:`` (``seiko scenario run --robot``)."""
     path = resolve(name_or_path)
     return parse_yaml(path.read_text(encoding="utf-8"), info, source=str(path), robot=robot)

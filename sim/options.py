@@ -1,7 +1,7 @@
 """Simulation settings: physics, the joint servos, contacts, fall detection.
 
 Defaults are generic; a robot config overrides any field in its ``[sim]`` table (same names: the
-fall height and the body aliases are robot-specific, talos.toml and g1.toml set them), and a caller may
+fall height and the body aliases are robot-specific: every shipped config sets them), and a caller may
 override them again with keyword arguments (:meth:`SimOptions.from_robot`).
 """
 
@@ -18,7 +18,7 @@ class SimOptions:
     #: constant in s. When None, ``servo_dampratio`` is used instead (MuJoCo ``dampratio``).
     servo_damping_time: float | None = 0.05
     servo_dampratio: float = 1.0
-    #: kg·m², rotor armature of joints the SRDF gives no ``rotor_params`` for (e.g. Talos's grippers).
+    #: kg·m², rotor armature of joints the SRDF gives no ``rotor_params`` for (e.g. grippers).
     default_armature: float = 0.01
     floor_friction: float = 1.0
     #: Contact softness (MuJoCo solref ``[timeconst, dampratio]`` and solimp), used by every contact

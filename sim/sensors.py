@@ -8,7 +8,7 @@ wrench applied *by the environment on the robot* as an F/T sensor sees it, so:
 - feet (``plane``): ``w_site = −[force; torque]`` of the sensor site at the ankle F/T frame
   (``ft_sensor_frame``), then moved to the sole frame: ``f = R f_s``, ``τ = R τ_s + p × R f_s`` with
   ``(R, p)`` the site's placement in the sole frame. It misses the weight of the links below the
-  sensor (the foot), like a real ankle sensor (≈ 15.7 N per foot on Talos).
+  sensor (the foot), like a real ankle sensor.
 - hands (``point``): ``f = −force`` of the site on the massless contact body centred on the hand
   contact frame, in that frame: exactly the contact force on the hand sphere (the gripper's own
   weight and a payload, which hang on the wrist link, are not seen).

@@ -97,7 +97,8 @@ class ModelError(_Strict):
     """How the simulated robot (the plant) differs from the controller's model.
 
     ``preset`` names a ``[plant.presets.<name>]`` table of the robot config (``ideal``, ``realistic``
-    on Talos); the other keys given here override that preset's (see :func:`sim.plant.resolve_model_error`).
+    in the shipped configs); the other keys given here override that preset's
+    (see :func:`sim.plant.resolve_model_error`).
     Joint and link tables map glob patterns (``"leg_*"``) to values, the first matching pattern wins;
     a pattern that matches nothing is an error."""
 

@@ -1,8 +1,8 @@
 """Reading the robot's URDF (and SRDF) for MuJoCo: the same file the controller's Pinocchio model uses.
 
-MuJoCo's URDF importer has traps for this robot (docs/libraries.md §B.5): it does not resolve
+MuJoCo's URDF importer has traps (docs/libraries.md §B.5): it does not resolve
 ``package://``, it names meshes by file basename and silently merges meshes that share one
-(``torso/base_link.STL`` and ``gripper/base_link.STL``), and it drops visuals. So the geometry is
+(``torso/link.STL`` and ``gripper/link.STL``), and it drops visuals. So the geometry is
 taken out of the URDF text before MuJoCo parses it (MuJoCo only reads the kinematic tree, joints,
 limits and inertias), and :func:`link_geometry` returns every ``<collision>`` / ``<visual>`` element
 with its absolute file path; :mod:`sim.model` adds them back with unique mesh names.

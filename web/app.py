@@ -1,7 +1,7 @@
 """The browser teleoperation UI (viser), a bridge to the bus: ``python -m web`` / ``seiko web``.
 
     python -m web [--host 127.0.0.1] [--port 8080] [--connect tcp/127.0.0.1:7448 | --zenoh-config F]
-                  [--prefix seiko] [--robot talos] [--rate 25]
+                  [--prefix seiko] [--robot NAME|PATH] [--rate 25]
 
 It talks to the control node only through Zenoh (docs/protocol.md): it reads ``P/robot/truth``,
 ``P/control/state``, ``P/control/events``, ``P/robot/status``, the liveliness tokens ``P/alive/**``
@@ -26,6 +26,7 @@ import sys  # noqa: E402
 import threading  # noqa: E402
 import time  # noqa: E402
 
+from controller.robots import DEFAULT_ROBOT  # noqa: E402
 from server.bus import make_config  # noqa: E402
 from server.protocol import DEFAULT_PREFIX  # noqa: E402
 
@@ -46,7 +47,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--listen", metavar="ENDPOINT", action="append", default=[],
                    help="be a peer listening on ENDPOINT instead of a client of the hub")
     p.add_argument("--prefix", default=DEFAULT_PREFIX, help="key prefix P (default seiko)")
-    p.add_argument("--robot", default="talos", help="robot config (for the meshes and effectors; default talos)")
+    p.add_argument("--robot", default=DEFAULT_ROBOT,
+                   help="robot config (for the meshes and effectors; default %(default)s)")
     p.add_argument("--rate", type=float, default=float(os.environ.get("SEIKO_WEB_RATE", 25.0)),
                    help="3D scene updates per second (default 25, or env SEIKO_WEB_RATE)")
     p.add_argument("--quiet", action="store_true", help="no viser banner")

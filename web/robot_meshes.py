@@ -7,10 +7,10 @@ included, so there is no joint-order map to get wrong.
 
 Scene layout: ``<root>/j<joint id>`` is a frame per joint placed in the world (``oMi``); each
 visual geometry is a child mesh at its fixed placement in that joint's frame. One update moves only
-the joint frames (33 on Talos), and only when the posture moved by more than ``TOLERANCE``: viser
+the joint frames (one per joint), and only when the posture moved by more than ``TOLERANCE``: viser
 renders on demand, so an idle robot costs the browser nothing.
 
-The meshes are simplified by vertex clustering (``cell`` m): Talos' 159 k triangles become ≈ 71 k at
+The meshes are simplified by vertex clustering (``cell`` m): a 159 k-triangle robot becomes ≈ 71 k at
 1 cm, which keeps software WebGL (headless Chromium, machines without a GPU) responsive; the
 translucent ghost uses 2 cm (28 k).
 """
@@ -57,7 +57,7 @@ def urdf_visuals(urdf_path: Path, package_dir: Path) -> list[Visual]:
     """Every ``<visual>`` element with its material colour (inline or a named top-level material).
 
     Parsed from the XML rather than with ``pinocchio.buildGeomFromUrdf``, which also builds a
-    collision BVH per mesh (seconds on Talos) that a display does not need.
+    collision BVH per mesh (seconds on a full humanoid) that a display does not need.
     """
     key = f"{urdf_path}|{package_dir}"
     if key in _VISUALS:

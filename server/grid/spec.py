@@ -143,7 +143,8 @@ class Grid(_Model):
 
     @property
     def robot(self) -> str:
-        return str(self.scenario.get("robot", "talos"))
+        from controller.robots import DEFAULT_ROBOT
+        return str(self.scenario.get("robot", DEFAULT_ROBOT))
 
     def subset(self, rows: list[float] | None = None, columns: list[float] | None = None,
                trials: int | None = None, modes: list[str] | None = None) -> Grid:
