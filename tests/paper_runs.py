@@ -18,13 +18,19 @@ import functools
 import numpy as np
 
 from controller import load_robot
+from controller.robots import DEFAULT_ROBOT
 from server.runner import ScenarioRunner
 from server.scenario import load_scenario
 
 
+def robot(name: str = DEFAULT_ROBOT):
+    """The robot model of ``name``, loaded once per process."""
+    return _robot(name)
+
+
 @functools.cache
-def robot():
-    return load_robot()
+def _robot(name: str):
+    return load_robot(name)
 
 
 KINEMATIC_GROUP = "kinematic_runs"       # the xdist group of the tests that share kinematic() runs
@@ -64,7 +70,7 @@ def kinematic(scenario: str):
         return _KINEMATIC[scenario]
     from tests.test_retargeting import check_tick
 
-    rb = robot()
+    rb = robot(load_scenario(scenario).robot)
     trace, checks, prev = Trace(), [], {}
 
     def on_tick(runner):
@@ -86,7 +92,8 @@ def kinematic(scenario: str):
 def run(scenario: str, mode: str, duration: float | None = None) -> ScenarioRunner:
     """Run a shipped scenario once in ``mode`` (cached; a mid-run controller switch switches to
     ``mode``, see :meth:`server.scenario.Scenario.with_controller`); returns the finished runner."""
-    runner = ScenarioRunner(load_scenario(scenario).with_controller(mode), robot=robot())
+    scn = load_scenario(scenario).with_controller(mode)
+    runner = ScenarioRunner(scn, robot=robot(scn.robot))
     runner.metrics_at_end = runner.run(duration=duration)
     return runner
 

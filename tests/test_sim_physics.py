@@ -12,6 +12,7 @@ from controller.geometry import frame_from_normal
 from controller.robot import load_robot
 from sim import Disturbance, ModelError, Payload, Simulation, Wall
 from sim.postures import hold_commands, one_foot_posture
+from tests import paper_runs
 from tests.mujoco_contacts import contact_force_on_hand
 
 G = 9.81
@@ -67,25 +68,34 @@ def sole_positions(robot, sim) -> np.ndarray:
     return np.array([data.oMf[robot.frame_ids[e]].translation for e in FEET])
 
 
-def test_standing_20s_stays_up_and_soles_carry_the_weight(robot):
+#: s of standing per robot (G1's run is kept short: the suite's time)
+STANDING_SECONDS = {"talos": 20.0, "g1": 8.0}
+
+
+@pytest.mark.parametrize("name", list(STANDING_SECONDS))
+def test_standing_stays_up_and_soles_carry_the_weight(name):
+    """Held at θ = q + K⁻¹τ (sim/postures.py; G1's soft joints sag and tip it over from θ = q)."""
+    robot = paper_runs.robot(name)
     sim = Simulation(robot)
+    sim.set_joint_commands(hold_commands(robot, robot.q_default, list(FEET)))
     p0 = sim.ground_truth().base_position
     soles0 = sole_positions(robot, sim)
     drift = 0.0
-    for _ in range(19):
+    seconds = STANDING_SECONDS[name]
+    for _ in range(round(seconds) - 1):
         sim.step(1.0)
         drift = max(drift, np.linalg.norm(sim.ground_truth().base_position - p0))
     fz = run_mean(sim, 1.0, sum_fz)
     gt = sim.ground_truth()
-    assert sim.time == pytest.approx(20.0)
-    assert not gt.fell and gt.min_base_height > 1.0
+    assert sim.time == pytest.approx(seconds)
+    assert not gt.fell and gt.min_base_height > 0.99 * robot.q_default[2]
     assert drift < 0.01                                        # m
     soles = sole_positions(robot, sim)
     assert np.max(np.abs(soles[:, :2] - soles0[:, :2])) < 1e-4  # m: no slip
     assert np.all(soles[:, 2] > -2e-4)                         # m: sinks < 0.2 mm into the floor
-    expected = weight_above_sensors(robot)                    # ≈ 854.1 N of 885.6 N total
-    assert abs(fz - expected) / expected < 0.01
-    assert abs(fz - expected) < 0.5                           # N (measured ≈ 0.001 N)
+    expected = weight_above_sensors(robot)                    # Talos ≈ 854.1 N of 885.6 N; G1 ≈ 315 N of 327 N
+    assert abs(fz - expected) / expected < 1e-3               # 0.1 %
+    assert abs(fz - expected) < 0.3                           # N (measured ≈ 0.001 N)
     r = sim.read_sensors()
     for e in FEET:
         w = r.wrenches[e]
