@@ -1,0 +1,108 @@
+"""The Unitree G1 (controller/robots/g1.toml) against independent sources: the PD gains its config
+cites, its foot mesh (the STL read here, not through the model), Pinocchio's masses; and its
+closed-loop standing under the SEIKO Controller in MuJoCo. The families shared with Talos (the every-tick
+RNEA/limits sweep of tests/test_shipped_scenarios.py, the standing sim test of test_sim_physics.py)
+run on both robots. Units: N, N·m, m, kg, s."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from tests import paper_runs
+
+G = 9.81
+FEET = ("left_foot", "right_foot")
+#: N·m/rad: unitree_rl_lab UNITREE_G1_29DOF_CFG (the source cited in g1.toml); ankle pitch is the
+#: config's stated departure (300, not 40: at 40 the robot tips over on its servos)
+CITED_STIFFNESS = {"hip_pitch": 100, "hip_roll": 100, "hip_yaw": 100, "knee": 150, "ankle_pitch": 300,
+                   "ankle_roll": 40, "waist_yaw": 200, "waist_roll": 40, "waist_pitch": 40, "shoulder_pitch": 40,
+                   "shoulder_roll": 40, "shoulder_yaw": 40, "elbow": 40, "wrist_roll": 40, "wrist_pitch": 40,
+                   "wrist_yaw": 40}
+
+
+@pytest.fixture(scope="module")
+def g1():
+    return paper_runs.robot("g1")
+
+
+def group(joint: str) -> str:
+    return joint.removeprefix("left_").removeprefix("right_").removesuffix("_joint")
+
+
+def test_g1_has_29_joints_the_cited_gains_and_its_urdf_mass(g1):
+    assert g1.n == 29 and g1.nv == 35
+    assert g1.total_mass == pytest.approx(33.341, abs=1e-3)                        # kg, the URDF's
+    for j, k in zip(g1.joint_names, g1.stiffness):
+        assert k == CITED_STIFFNESS[group(j)], j
+    talos = paper_runs.robot("talos")
+    legs = [i for i, j in enumerate(talos.joint_names) if j.startswith("leg_")]
+    hips_knees = [i for i, j in enumerate(g1.joint_names) if "hip" in j or "knee" in j]
+    ratio = talos.stiffness[legs].max() / g1.stiffness[hips_knees]
+    assert ratio.min() == pytest.approx(33.3, abs=0.1) and ratio.max() == 50.0     # "30-50× softer"
+
+
+def stl_bounds(path) -> tuple[np.ndarray, np.ndarray]:
+    """Min and max vertex (m) of a binary STL file."""
+    data = path.read_bytes()
+    n = int(np.frombuffer(data[80:84], np.uint32)[0])
+    tri = np.frombuffer(data[84:84 + 50 * n], dtype=np.dtype([("n", "<f4", 3), ("v", "<f4", (3, 3)), ("a", "<u2")]))
+    v = tri["v"].reshape(-1, 3)
+    return v.min(axis=0), v.max(axis=0)
+
+
+@pytest.mark.parametrize("foot", FEET)
+def test_g1_sole_frame_is_the_underside_of_the_foot_mesh(g1, foot):
+    e = g1.effectors[foot]
+    side = foot.split("_")[0]
+    lo, hi = stl_bounds(g1.urdf_path.parents[1] / "meshes" / f"{side}_ankle_roll_link.STL")
+    f = g1.model.frames[g1.frame_ids[foot]]
+    parent = g1.model.frames[g1.model.getFrameId(f"{side}_ankle_roll_link")]
+    X = parent.placement.inverse() * f.placement                                 # sole in the link frame
+    np.testing.assert_allclose(X.rotation, np.eye(3), atol=1e-12)
+    assert X.translation[2] == pytest.approx(lo[2], abs=1e-3)                    # m, on the underside
+    hx, hy = e.sole_half_size
+    assert lo[0] <= X.translation[0] - hx and X.translation[0] + hx <= hi[0]     # the box is inside the mesh
+    assert lo[1] <= -hy and hy <= hi[1]
+    assert abs(X.translation[0] - 0.5 * (lo[0] + hi[0])) < 0.005                 # centred on it (m)
+
+
+def test_g1_default_posture_has_level_soles_on_the_floor(g1):
+    data = g1.model.createData()
+    pin.framesForwardKinematics(g1.model, data, g1.q_default)
+    for foot in FEET:
+        M = data.oMf[g1.frame_ids[foot]]
+        assert abs(M.translation[2]) < 1e-9 and np.allclose(M.rotation, np.eye(3), atol=1e-9)
+
+
+# --- closed loop: standing under the SEIKO Controller --------------------------------------------
+
+STAND_SECONDS = 5.0
+
+
+@pytest.fixture(scope="module")
+def standing():
+    return paper_runs.run("g1/standing", "seiko", STAND_SECONDS)
+
+
+def weight_above_sensors(robot) -> float:
+    m = robot.model
+    below = 0.0
+    for foot in FEET:
+        j = m.frames[m.getFrameId(robot.effectors[foot].ft_sensor_frame)].parentJoint
+        below += sum(m.inertias[k].mass for k in m.subtrees[j])
+    return (robot.total_mass - below) * G
+
+
+def test_g1_stands_under_seiko_and_the_soles_carry_its_weight(standing, g1):
+    runner = standing
+    m = runner.metrics_at_end
+    assert not m["fell"] and m["solver_failures"] == 0
+    assert runner.base_height.min() > 0.99 * g1.q_default[2]                     # m
+    last = paper_runs.window(runner, STAND_SECONDS - 1.0, STAND_SECONDS)
+    desired = sum(paper_runs.series(runner, f, 2, "desired")[last].mean() for f in FEET)
+    measured = sum(paper_runs.series(runner, f, 2)[last].mean() for f in FEET)
+    assert desired == pytest.approx(g1.total_mass * G, rel=1e-3)                 # N, the retargeting: m·g
+    # the measured sole forces: the weight above the ankle sensors (the feet hang below them)
+    assert measured == pytest.approx(weight_above_sensors(g1), rel=1e-3)
