@@ -27,11 +27,12 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("scenarios", nargs="*", default=["inconsistent_reference", "wall_push"])
     p.add_argument("--mode", default="seiko")
+    p.add_argument("--robot", help="run the scenarios on this robot (default: each scenario's)")
     args = p.parse_args()
-    robot = load_robot()
     out = {"machine": machine(), "stalls_before": stall_probe()}
     for name in args.scenarios:
-        m = ScenarioRunner(load_scenario(name).with_controller(args.mode), robot=robot).run()
+        scenario = load_scenario(name, robot=args.robot).with_controller(args.mode)
+        m = ScenarioRunner(scenario, robot=load_robot(scenario.robot)).run()
         t = m["timing_ms"]
         out[name] = {"sim_time_s": m["sim_time_s"], "wall_time_s": round(m["wall_time_s"], 2),
                      "realtime_factor": round(m["realtime_factor"], 2), "fell": m["fell"],

@@ -1,4 +1,4 @@
-"""Time one SEIKO Controller step (the flexible-state QP, eq. 11) on Talos in closed loop; JSON out.
+"""Time one SEIKO Controller step (the flexible-state QP, eq. 11) in closed loop (--robot, default Talos); JSON.
 
 Setup: the `seiko` pipeline on the MuJoCo robot standing in double support with the left hand
 free, 3 s of warm-up, then ``--ticks`` ticks in which ``SeikoController.step`` is timed with
@@ -19,6 +19,7 @@ import json  # noqa: E402
 import time  # noqa: E402
 
 import numpy as np  # noqa: E402
+import pinocchio as pin  # noqa: E402
 from machine import machine  # noqa: E402
 
 from controller import load_robot  # noqa: E402
@@ -60,11 +61,16 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--ticks", type=int, default=5000)
     p.add_argument("--warmup", type=float, default=3.0)
+    p.add_argument("--robot", default="talos", help="robot name or config path (default talos)")
     args = p.parse_args()
-    robot = load_robot()
-    out = {"machine": machine()}
+    robot = load_robot(args.robot)
+    out = {"machine": machine(), "robot": robot.name}
     out["feet"] = case(robot, "feet", [], {"contacts": ["left_foot", "right_foot"]}, [], args.warmup, args.ticks)
-    wall = [{"type": "wall", "position": [0.427, 0.353, 0.977], "normal": [-1, 0, 0]}]
+    # a wall touching the left hand's contact sphere in the default posture (Talos: x = 0.427 m)
+    data = robot.model.createData()
+    pin.framesForwardKinematics(robot.model, data, robot.q_default)
+    hand = data.oMf[robot.frame_ids["left_hand"]].translation + [robot.effectors["left_hand"].contact_radius, 0, 0]
+    wall = [{"type": "wall", "position": [float(x) for x in hand], "normal": [-1, 0, 0]}]
     out["feet_and_hand"] = case(robot, "feet_and_hand", wall,
                                 {"contacts": ["left_foot", "right_foot", "left_hand"],
                                  "normals": {"left_hand": [-1, 0, 0]}},

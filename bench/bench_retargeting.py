@@ -1,4 +1,4 @@
-"""Time one ``Retargeter.step()`` on Talos (32 joints, nv 38) and print the figures as JSON.
+"""Time one ``Retargeter.step()`` (Talos: 32 joints, nv 38; ``--robot g1``: 29, nv 35) and print JSON.
 
 Setup: reset to the default posture (both feet enabled), enable the left hand as a point contact on a
 wall (normal −x), step through the startup ramp (``--warmup`` s, default 2.5), then time ``--ticks``
@@ -107,8 +107,9 @@ def main() -> None:
     parser.add_argument("--ticks", type=int, default=5000, help="timed ticks per case (default 5000)")
     parser.add_argument("--warmup", type=float, default=2.5, help="seconds stepped before timing (default 2.5)")
     parser.add_argument("--cases", nargs="+", default=["static", "moving"], choices=["static", "moving"])
+    parser.add_argument("--robot", default="talos", help="robot name or config path (default talos)")
     args = parser.parse_args()
-    robot = load_robot("talos")
+    robot = load_robot(args.robot)
     result = {"robot": robot.name, "joints": robot.n, "nv": robot.nv, "ticks": args.ticks,
               "warmup_s": args.warmup, "cpu": cpu_model(), "cores": os.cpu_count(),
               "python": platform.python_version(), "load_average_1min_before": round(os.getloadavg()[0], 2),
