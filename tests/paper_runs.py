@@ -58,7 +58,8 @@ class Trace:
         return int(np.argmin(np.abs(np.asarray(self.t) - t)))
 
 
-SHARED_KINEMATIC = ("hand_push", "left_hand_reach", "foot_lift")   # the ones tests/test_runner.py asserts on
+SHARED_KINEMATIC = ("hand_push", "left_hand_reach", "foot_lift",   # the ones tests/test_runner.py asserts on
+                    "g1/foot_lift")                                # and tests/test_g1.py
 _KINEMATIC: dict[str, tuple] = {}
 
 

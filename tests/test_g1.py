@@ -106,3 +106,38 @@ def test_g1_stands_under_seiko_and_the_soles_carry_its_weight(standing, g1):
     assert desired == pytest.approx(g1.total_mass * G, rel=1e-3)                 # N, the retargeting: m·g
     # the measured sole forces: the weight above the ankle sensors (the feet hang below them)
     assert measured == pytest.approx(weight_above_sensors(g1), rel=1e-3)
+
+
+# --- retargeting: the foot lift (the run shared with the every-tick sweep of test_shipped_scenarios) ---
+
+@pytest.mark.slow
+@pytest.mark.xdist_group(paper_runs.KINEMATIC_GROUP)
+def test_g1_foot_lift_unloads_at_the_rate_limit_then_lifts_and_reloads(g1):
+    _, metrics, trace, _ = paper_runs.kinematic("g1/foot_lift")
+    assert metrics["solver_failures"] == 0 and not metrics["rejected_commands"]
+    t = np.asarray(trace.t)
+    fz = np.array([f[2] for f in trace.force["right_foot"]])                    # N, desired
+    z = np.array([p[2] for p in trace.pos["right_foot"]])                       # m, sole height
+    rate = g1.effectors["right_foot"].force_rate                                # 30 N/s
+    slope = np.diff(fz) / np.diff(t)
+    unloading = (t[1:] > 2.5) & (fz[1:] > 5.0) & (t[1:] < 7.5)                  # after the start-up ramp
+    assert slope.min() >= -rate - 1e-6                                          # never faster than the limit
+    assert np.median(slope[unloading]) == pytest.approx(-rate, rel=0.02)        # and at the limit
+    assert fz[trace.at(7.4)] < 1e-6 and trace.phase["right_foot"][trace.at(7.4)].value == "disabled"
+    assert z[trace.at(9.9)] == pytest.approx(0.05, abs=2e-3)                    # lifted 5 cm
+    assert abs(z[-1]) < 1e-4 and fz[-1] > 30.0                                  # put back, reloading
+
+
+# --- closed loop: torso pushes scaled to G1's weight -----------------------------------------------
+
+def test_g1_absorbs_the_scaled_torso_pushes(g1):
+    """Two 22 N × 0.15 s forward pushes (Talos's 60 N × 327/915): no fall, the base stays up and the
+    soles carry the weight again 2 s after the second push. (The base ends ≈ 7 cm forward of where it
+    stood: measured, not yet explained.)"""
+    runner = paper_runs.run("g1/torso_push", "seiko")
+    m = runner.metrics_at_end
+    assert not m["fell"] and m["solver_failures"] == 0
+    assert runner.base_height.min() > 0.98 * g1.q_default[2]                     # m
+    last = paper_runs.window(runner, 6.0, 6.5)
+    measured = sum(paper_runs.series(runner, f, 2)[last].mean() for f in FEET)
+    assert measured == pytest.approx(weight_above_sensors(g1), rel=5e-3)        # N
