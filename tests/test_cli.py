@@ -191,3 +191,15 @@ def test_kinematic_controller_option_runs_a_switching_scenario_without_physics(t
     assert m["controller"] == "kinematic" and m["rejected_commands"] == [] and m["fall_time_s"] is None
     assert m["contacts"]["left_foot"]["final_desired_force"][2] == pytest.approx(416.0)    # the override
     assert "scenario inconsistent_reference (kinematic): sim 6.200 s" in capsys.readouterr().out
+
+
+def test_robot_option_runs_a_scenario_on_another_robot(tmp_path, capsys):
+    """``--robot`` replaces the file's ``robot:`` before validation: Talos's foot_lift runs on G1
+    (kinematic, 0.3 s, no solver failure); an unknown robot is refused naming the field."""
+    out = tmp_path / "m.json"
+    assert main(["scenario", "run", "foot_lift", "--robot", "g1", "--controller", "kinematic", "--duration", "0.3",
+                 "--no-meshes", "--metrics", str(out)]) == 0
+    metrics = json.loads(out.read_text())
+    assert metrics["sim_time_s"] == pytest.approx(0.3) and metrics["solver_failures"] == 0
+    assert main(["scenario", "run", "foot_lift", "--robot", "no_such_robot", "--duration", "0.1"]) == 2
+    assert "robot: unknown robot 'no_such_robot'" in capsys.readouterr().err
