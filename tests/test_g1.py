@@ -142,3 +142,21 @@ def test_g1_absorbs_the_scaled_torso_pushes(g1):
     last = paper_runs.window(runner, 6.0, 6.5)
     measured = sum(paper_runs.series(runner, f, 2)[last].mean() for f in FEET)
     assert measured == pytest.approx(weight_above_sensors(g1), rel=5e-3)        # N
+
+
+# --- closed loop: a hand pushing on a wall, SEIKO against open loop ----------------------------------
+
+def test_g1_wall_push_tracks_the_normal_force_with_seiko_and_open_loop_falls(g1):
+    """g1/wall_push up to the end of its 20 N plateau (14 s): with the SEIKO Controller the hand's
+    measured normal force (MuJoCo's, in the contact frame) is within 1 N of 20 N over 12.5–14 s
+    (measured ≈ 19.8 N in magnitude). Open loop (retargeted joints straight to the servos) G1's soft
+    joints sag and it falls before the hand reaches the wall (measured: 3.59 s)."""
+    seiko = paper_runs.run("g1/wall_push", "seiko", 14.0)
+    assert not seiko.metrics_at_end["fell"] and seiko.metrics_at_end["solver_failures"] == 0
+    plateau = paper_runs.window(seiko, 12.5, 14.0)
+    desired = paper_runs.series(seiko, "left_hand", 2, "desired")[plateau]
+    measured = paper_runs.series(seiko, "left_hand", 2)[plateau]
+    np.testing.assert_allclose(desired, 20.0, atol=1e-4)                         # N, the pushing target
+    assert np.abs(measured - 20.0).max() < 1.0                                   # N
+    open_loop = paper_runs.run("g1/wall_push", "open_loop", 4.5)
+    assert open_loop.metrics_at_end["fell"] and open_loop.metrics_at_end["fall_time_s"] < 4.5
