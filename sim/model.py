@@ -203,8 +203,14 @@ def _add_effectors(spec: mujoco.MjSpec, robot, opts: SimOptions, payload) -> dic
         if payload is not None and payload.effector == e.name:
             pb = body.add_body()
             pb.name = f"payload_{e.name}"
-            pb.pos, pb.quat = X.translation, _quat(X.rotation)
+            # at the contact point, or at the body's origin (the joint that carries the effector)
+            pb.pos = X.translation if payload.at == "contact" else np.zeros(3)
+            pb.quat = _quat(X.rotation)
             pb.explicitinertial = True
+            # the mass at the body's origin: left unset, MuJoCo's compiler places the inertial frame
+            # at ``pos`` *inside* the body, i.e. at twice the offset from the parent (the contact
+            # payload hung 0.445 m below the wrist instead of 0.222 m)
+            pb.ipos, pb.iquat = [0.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0]
             pb.mass = payload.mass
             r = 0.02                                    # m, inertia of a 2 cm ball of that mass
             pb.inertia = [0.4 * payload.mass * r * r] * 3

@@ -63,10 +63,13 @@ class Disturbance(_Strict):
 
 
 class Payload(_Strict):
-    """An unmodelled point mass (kg) rigidly attached at an effector's contact point."""
+    """An unmodelled point mass (kg) rigidly attached to an effector's body: at its contact point
+    (``at: contact``, the default) or at the origin of the body that carries it (``at: wrist``: for a
+    hand, the last arm joint's axis, as a held load sits in the palm rather than at the ball's tip)."""
 
     effector: str
     mass: Annotated[float, Field(strict=True, allow_inf_nan=False, ge=0)]   # kg, 0 allowed (a grid's 0 kg column)
+    at: Literal["contact", "wrist"] = "contact"
 
 
 class Noise(_Strict):

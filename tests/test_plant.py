@@ -281,3 +281,45 @@ def test_bad_preset_tables_in_the_robot_config_are_rejected(robot):
     cfg["plant"] = {"presets": {"ideal": {"mass_scale": 1.1}}}
     with pytest.raises(ValueError, match="plant.presets.ideal"):
         Simulation(robot_from_config(cfg))
+
+
+@pytest.mark.parametrize("at", ["contact", "wrist"])
+def test_hand_payload_hangs_where_it_is_attached(robot, at):
+    """A 5 kg payload at the left hand, at its contact point or at the wrist (the origin of the last
+    arm joint's body): MuJoCo's gravity torque on the arm joints (qfrc_bias at rest, default posture)
+    grows by ``J_pᵀ m g`` with J_p Pinocchio's Jacobian of that point (independent model). At the
+    contact point the last wrist joint carries m·g times its horizontal lever (≈ 2 N·m/kg); at the
+    wrist it carries none of it."""
+    import mujoco
+
+    from sim.model import build_model
+    from sim.spec import Payload
+
+    mass = 5.0
+    built = {"none": build_model(robot),
+             at: build_model(robot, model_error=ModelError(payload=Payload(effector="left_hand", mass=mass, at=at)))}
+    bias = {}
+    for key, sm in built.items():
+        mj = sm.model
+        d = mujoco.MjData(mj)
+        d.qpos[:] = mj.qpos0
+        d.qpos[sm.qpos_adr] = robot.q_default[7:]
+        mujoco.mj_forward(mj, d)
+        bias[key] = d.qfrc_bias[sm.dof_adr].copy()         # Pinocchio joint order
+    delta = bias[at] - bias["none"]                          # N·m per joint
+    model, data = robot.model, robot.model.createData()
+    q = robot.q_default.copy()
+    e = robot.effectors["left_hand"]
+    frame = model.frames[model.getFrameId(e.frame)]
+    pin.forwardKinematics(model, data, q)
+    pin.computeJointJacobians(model, data, q)
+    point = frame.placement if at == "contact" else pin.SE3.Identity()
+    J = pin.getFrameJacobian(model, data, frame.parentJoint, point, pin.LOCAL_WORLD_ALIGNED) \
+        if at == "wrist" else pin.getFrameJacobian(model, data, model.getFrameId(e.frame), pin.LOCAL_WORLD_ALIGNED)
+    expected = (J[:3, 6:].T @ np.array([0.0, 0.0, mass * G]))  # N·m: the payload's weight through J_pᵀ
+    assert np.max(np.abs(delta - expected)) < 0.01 * mass * G * 0.3   # within 1 % of m·g × 0.3 m
+    wrist = robot.joint_names.index("arm_left_7_joint")
+    if at == "contact":
+        assert abs(delta[wrist]) > 1.0 * mass                 # N·m: the wrist holds the lever
+    else:
+        assert abs(delta[wrist]) < 1e-6 * mass * G            # on its axis: nothing
