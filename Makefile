@@ -7,7 +7,7 @@ TEST_WORKERS ?= 2
 export OPENBLAS_NUM_THREADS ?= 1
 export OMP_NUM_THREADS ?= 1
 
-.PHONY: setup run scenario test chromium bench lint clean
+.PHONY: setup run scenario test chromium bench figures lint clean
 
 $(BIN)/seiko: pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -43,6 +43,13 @@ bench: setup
 	$(BIN)/python bench/bench_controller.py
 	$(BIN)/python bench/bench_closed_loop.py
 	$(BIN)/python bench/bench_damping.py
+
+# the paper's figures on both plants (hours on 2 cores): docs/figures/<scenario>_<plant>.png
+figures: setup
+	OPENBLAS_NUM_THREADS=1 $(BIN)/python bench/paper_figures.py --plant ideal
+	OPENBLAS_NUM_THREADS=1 $(BIN)/python bench/paper_figures.py --plant realistic
+	OPENBLAS_NUM_THREADS=1 $(BIN)/python bench/bench_damping.py --plant ideal --kd 0 0.01 0.05 --plot docs/figures/torso_pushes_ideal.png
+	OPENBLAS_NUM_THREADS=1 $(BIN)/python bench/bench_damping.py --plant realistic --kd 0 0.01 0.05 --pushes 10 --plot docs/figures/torso_pushes_realistic.png
 
 lint: setup
 	$(BIN)/ruff check controller sim server web tests bench

@@ -1,6 +1,11 @@
 """Regenerate the paper-comparison figures in docs/figures/: desired vs measured forces per mode.
 
-    OPENBLAS_NUM_THREADS=1 .venv/bin/python bench/paper_figures.py [SCENARIO ...]
+    OPENBLAS_NUM_THREADS=1 .venv/bin/python bench/paper_figures.py [--plant ideal|realistic] [SCENARIO ...]
+
+``--plant`` runs every scenario on that plant preset of the robot config (``model_error.preset``,
+the scenario's other model-error keys kept) and writes ``docs/figures/<scenario>_<plant>.png``;
+without it, the scenario's own plant and ``docs/figures/<scenario>.png``. ``make figures`` runs
+both plants and Fig. 5's sweep.
 
 Each figure runs a shipped scenario in the modes the paper compares and plots, per effector, the
 desired (dashed) and measured (solid) force component named in FIGURES. Prints a JSON line per run
@@ -48,16 +53,26 @@ FIGURES: dict[str, tuple[tuple[str, ...], list[tuple[str, str]], str]] = {
 }
 
 
-def run(name: str, mode: str) -> ScenarioRunner:
-    """Run ``name`` with ``mode`` (see :meth:`server.scenario.Scenario.with_controller`)."""
-    runner = ScenarioRunner(load_scenario(name).with_controller(mode), robot=load_robot())
+def on_plant(scenario, plant: str | None):
+    """``scenario`` with its model error's preset replaced by ``plant`` (None: unchanged)."""
+    if plant is None:
+        return scenario
+    from sim import ModelError
+
+    keys = scenario.model_error.model_dump(exclude_unset=True) if scenario.model_error else {}
+    return scenario.model_copy(update={"model_error": ModelError.model_validate({**keys, "preset": plant})})
+
+
+def run(name: str, mode: str, plant: str | None = None) -> ScenarioRunner:
+    """Run ``name`` with ``mode`` (see :meth:`server.scenario.Scenario.with_controller`) on ``plant``."""
+    runner = ScenarioRunner(on_plant(load_scenario(name), plant).with_controller(mode), robot=load_robot())
     runner.metrics_at_end = runner.run()
     return runner
 
 
-def figure(name: str) -> dict:
+def figure(name: str, plant: str | None = None) -> dict:
     modes, panels, caption = FIGURES[name]
-    runs = {mode: run(name, mode) for mode in modes}
+    runs = {mode: run(name, mode, plant) for mode in modes}
     fig, axes = plt.subplots(len(panels), 1, figsize=(9, 2.6 * len(panels)), sharex=True, squeeze=False)
     summary = {}
     for ax, (effector, comp) in zip(axes[:, 0], panels):
@@ -75,10 +90,10 @@ def figure(name: str) -> dict:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, ncol=2, loc="best")
     axes[-1, 0].set_xlabel("time (s)")
-    fig.suptitle(f"{name}\n{caption}", fontsize=9)
+    fig.suptitle(f"{name}{f' ({plant} plant)' if plant else ''}\n{caption}", fontsize=9)
     fig.tight_layout()
     OUT.mkdir(parents=True, exist_ok=True)
-    fig.savefig(OUT / f"{name}.png", dpi=110)
+    fig.savefig(OUT / (f"{name}_{plant}.png" if plant else f"{name}.png"), dpi=110)
     plt.close(fig)
     for mode, r in runs.items():
         m = r.metrics_at_end
@@ -89,9 +104,16 @@ def figure(name: str) -> dict:
 
 
 def main(argv: list[str]) -> int:
-    names = argv or list(FIGURES)
-    for name in names:
-        print(json.dumps({"scenario": name, **figure(name)}))
+    plant = None
+    if argv[:1] == ["--plant"]:
+        if len(argv) < 2:
+            raise SystemExit("--plant: give a preset of the robot config (ideal, realistic)")
+        plant, argv = argv[1], argv[2:]
+    unknown = [n for n in argv if n not in FIGURES]
+    if unknown:
+        raise SystemExit(f"unknown scenario(s) {', '.join(unknown)}; known: {', '.join(FIGURES)}")
+    for name in argv or list(FIGURES):
+        print(json.dumps({"scenario": name, "plant": plant or "(scenario's)", **figure(name, plant)}))
     return 0
 
 
