@@ -64,12 +64,13 @@ def check_results(records: list[dict], grid) -> None:
             assert r["sim_time_s"] == pytest.approx(r["duration_s"], abs=0.002)
             assert r["min_base_height_m"] > 0.9                              # m, standing (1.05 m nominal)
         assert r["realtime_factor"] > 0 and r["wall_time_s"] > 0
-    # 0 kg: every mode stands; 12 kg at the hand's contact point: the 8 N·m wrist cannot hold it
-    # (2.05 N·m/kg) and every mode falls, 2.3-2.4 s in (measured)
+    # 0 kg: every mode stands; 12 kg at the hand's contact point (0.22 m below the wrist joint,
+    # ≈ 2.2 N·m/kg) saturates the wrist and elbow and every mode falls, 2.7-3.0 s in (measured after
+    # the payload-offset fix of sim/model.py; 2.3-2.4 s when it hung at twice its offset)
     for r in records:
         assert r["fell"] == (r["mass"] == 12.0), r
         if r["fell"]:
-            assert 2.1 < r["fall_time_s"] < 2.6, r                 # s, measured 2.26-2.41
+            assert 2.6 < r["fall_time_s"] < 3.1, r                 # s, measured 2.69-2.98
     # the unloaded hand reaches the commanded 0.2 m/s (measured 0.202-0.204 m/s); on this 0.25 m
     # move (the 0.1 m/s row is not asserted)
     for r in records:
