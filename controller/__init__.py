@@ -3,7 +3,7 @@ pinocchio and proxsuite only; no I/O in the loop, no clocks, no globals.
 
 To run SEIKO in your own loop (``examples/own_loop.py``)::
 
-    robot = load_robot()                                  # Talos
+    robot = load_robot()                                  # the default robot config
     q0 = place_on_floor(robot.model, robot.q_default, [robot.frame_ids["left_foot"], robot.frame_ids["right_foot"]])
     pipeline = ControlPipeline(robot, "seiko")
     pipeline.reset(q0, ["left_foot", "right_foot"])

@@ -146,8 +146,10 @@ def test_payload_is_unmodelled_mass_at_the_hand_and_zero_is_allowed(robot):
     base = _feet_force(Simulation(robot, model_error={"payload": {"effector": "left_hand", "mass": 0.0}}), 1.0)
     plain = _feet_force(Simulation(robot), 1.0)
     assert base == pytest.approx(plain, abs=1e-6)                         # N: 0 kg changes nothing
-    loaded = _feet_force(Simulation(robot, model_error={"payload": {"effector": "left_hand", "mass": 5.0}}), 1.0)
-    assert loaded - base == pytest.approx(5.0 * G, abs=1.0)               # N, 49 N more on the soles (measured 49.8)
+    # 2 kg: 4.4 N·m on the 8 N·m wrist at the contact point's 0.222 m lever, so the arm holds still; at
+    # 5 kg the wrist saturates, the hand swings and the soles read 40-58 N after 1-3 s (not settled)
+    loaded = _feet_force(Simulation(robot, model_error={"payload": {"effector": "left_hand", "mass": 2.0}}), 1.0)
+    assert loaded - base == pytest.approx(2.0 * G, abs=0.5)               # N, 19.6 N more on the soles (measured 19.55)
 
 
 def test_a_run_ends_at_the_fall(fig7, robot):
