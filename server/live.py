@@ -138,8 +138,8 @@ def _loop_node(name: str, args):
     from server.bus import bus_from_args
     priority = realtime_process(args.realtime)
     stop = stop_on_signals()
-    name = robot_name(args)
-    robot, scenario = load_robot(name), _scenario(args.scenario, robot=name)
+    robot_config = robot_name(args)
+    robot, scenario = load_robot(robot_config), _scenario(args.scenario, robot=robot_config)
     return priority, stop, robot, scenario, bus_from_args(name, args)
 
 
