@@ -22,7 +22,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from test_live import Collector, assert_standing
 
-from server.nodes.harness import LocalStack, free_port
+from server.nodes.harness import Deadline, LocalStack, free_port
 
 pytestmark = [pytest.mark.timeout(420), pytest.mark.live, RERUN_ONCE]
 
@@ -313,8 +313,15 @@ def test_valid_commands_are_accepted_and_reach_the_state(stack):
     port = stack.api_port
     s, r = http(port, "POST", "/api/push/left_foot", {"normal_force": 430.0})
     assert s == 200 and r["ok"] and r["type"] == "push"
-    s, state = http(port, "GET", "/api/state")
-    assert s == 200 and state["contacts"]["left_foot"]["push_force"] == 430.0
+    # the API serves the latest state it heard on the bus: the first one published after the command
+    # carries it (a GET right after the reply may still get the one before it)
+    deadline = Deadline(10.0)
+    while True:
+        s, state = http(port, "GET", "/api/state")
+        if s == 200 and state["contacts"]["left_foot"]["push_force"] == 430.0 or deadline.expired():
+            break
+        deadline.sleep(0.02)
+    assert s == 200 and state["contacts"]["left_foot"]["push_force"] == 430.0, deadline
     assert http(port, "POST", "/api/push/left_foot", {"normal_force": None})[0] == 200
     s, r = http(port, "POST", "/api/controller", {"mode": "seiko"})
     assert s == 200 and r["type"] == "controller"

@@ -12,7 +12,7 @@ import zenoh
 from conftest import RERUN_ONCE
 
 from server.bus import DEFAULT_ENDPOINT, Bus, BusUnavailable, Latest, make_config, query_json, serve_queries
-from server.nodes.harness import Deadline, free_port
+from server.nodes.harness import STRETCH, Deadline, free_port
 from server.protocol import ok_reply
 
 pytestmark = [pytest.mark.timeout(60), pytest.mark.live, RERUN_ONCE]
@@ -89,22 +89,32 @@ def test_clients_of_a_hub_talk_through_it():
 
 
 def test_a_blocked_recv_ends_when_the_session_closes():
+    """A thread blocked in ``recv`` gets a ``ZError`` when the session closes, instead of blocking
+    forever. Zenoh words it "closed" when the close finds the thread inside ``recv`` and "deleted"
+    when the thread reaches ``recv`` after the close (a loaded machine can delay the thread's start
+    past any sleep): either way the call ended with the error, which is what the nodes rely on."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     bus = Bus("", "t", listen=[endpoint])
     sub = bus.session.declare_subscriber("t/x", zenoh.handlers.RingChannel(1))
     out = []
+    started = threading.Event()
 
     def wait():
+        started.set()
         try:
             sub.recv()
         except zenoh.ZError as exc:
             out.append(str(exc))
     th = threading.Thread(target=wait)
     th.start()
+    assert started.wait(10.0 * STRETCH)
     time.sleep(0.2)
     bus.close()
-    th.join(2.0)
-    assert not th.is_alive() and out and "closed" in out[0]
+    deadline = Deadline(2.0)
+    while th.is_alive() and not deadline.expired():
+        deadline.sleep(0.02)
+    assert not th.is_alive(), f"recv still blocked after the close ({deadline})"
+    assert out and ("closed" in out[0] or "deleted" in out[0]), out
 
 
 def test_latest_slot_waits_and_times_out():
