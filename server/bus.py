@@ -209,7 +209,8 @@ def bus_from_args(node: str, args, timeout: float = 10.0) -> Bus:
 
 def serve_queries(session: zenoh.Session, key: str, handler, name: str = "") -> threading.Thread:
     """Declare a queryable on ``key`` and answer it on a daemon thread: ``handler(query) -> dict``
-    is sent as the JSON reply. An exception in the handler becomes an error reply of kind
+    is sent as the JSON reply (``bytes`` as they are, ``application/octet-stream``). An exception in
+    the handler becomes an error reply of kind
     ``unavailable`` ("internal error: …"); the thread ends when the session closes."""
     from server.protocol import error_reply
 
@@ -226,7 +227,9 @@ def serve_queries(session: zenoh.Session, key: str, handler, name: str = "") -> 
                     answer = handler(query)
                 except Exception as exc:  # noqa: BLE001 - a bad request must not kill the server thread
                     answer = error_reply("", f"internal error: {type(exc).__name__}: {exc}", "unavailable")
-                if answer is not None:
+                if isinstance(answer, bytes):
+                    query.reply(query.key_expr, answer, encoding=zenoh.Encoding.APPLICATION_OCTET_STREAM)
+                elif answer is not None:
                     reply_json(query, answer)
             except zenoh.ZError:
                 pass                                    # the caller went away

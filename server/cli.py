@@ -221,10 +221,11 @@ def _add_live(sub: argparse._SubParsersAction) -> None:
                      help="scheduling of the hub (it routes the 500 Hz streams; default SCHED_FIFO 10)")
     bus.set_defaults(func=_live("bus"))
 
-    def node(name: str, help: str, scenario: bool = True):
+    def node(name: str, help: str, scenario: bool = True, robot: bool = True):
         p = sub.add_parser(name, help=help)
         add_bus_arguments(p)
-        p.add_argument("--robot", metavar="NAME|PATH", help=ROBOT_HELP)
+        if robot:                          # the web UI takes the robot from the bus (P/robot/info)
+            p.add_argument("--robot", metavar="NAME|PATH", help=ROBOT_HELP)
         if scenario:
             p.add_argument("--scenario", metavar="NAME|FILE", help="world, model error, initial contacts and events")
         p.set_defaults(func=_live(name))
@@ -250,7 +251,7 @@ def _add_live(sub: argparse._SubParsersAction) -> None:
     api.add_argument("--port", type=int, default=8000)
     add_token_arguments(api)
     api.add_argument("--recordings-dir", type=Path, default=rec_dir)
-    web = node("web", "the browser UI (the web package), if installed", scenario=False)
+    web = node("web", "the browser UI (the web package), if installed", scenario=False, robot=False)
     web.add_argument("--host", default="127.0.0.1")
     web.add_argument("--port", type=int, default=8080)
 

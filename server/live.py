@@ -250,7 +250,7 @@ def web_available() -> bool:
 
 def web_argv(args) -> list[str]:
     """The arguments ``web.app.main`` receives (see docs/protocol.md, *Nodes*)."""
-    out = ["--host", args.host, "--port", str(args.port), "--prefix", args.prefix, "--robot", robot_name(args)]
+    out = ["--host", args.host, "--port", str(args.port), "--prefix", args.prefix]
     if args.zenoh_config is not None:
         return out + ["--zenoh-config", str(args.zenoh_config)]
     for ep in args.connect or []:
@@ -306,7 +306,8 @@ class Child:
 
 
 def children(args, endpoint: str, token_file=None) -> list[Child]:
-    bus = ["--prefix", args.prefix, "--connect", endpoint, "--robot", robot_name(args)]
+    web_bus = ["--prefix", args.prefix, "--connect", endpoint]     # the UI takes the robot from the bus
+    bus = [*web_bus, "--robot", robot_name(args)]
     scn = ["--scenario", args.scenario] if args.scenario else []
     rt = ["--realtime", args.realtime]
     out = [Child("robot", ["robot", *bus, *scn, *rt]),
@@ -320,7 +321,7 @@ def children(args, endpoint: str, token_file=None) -> list[Child]:
                  + (["--api-token-file", str(token_file)] if token_file else []))]
     if web_available():
         web_host = args.host if loopback(args.host) else "127.0.0.1"     # see WEB_OFF_LOOPBACK
-        out.append(Child("web", ["web", *bus, "--host", web_host, "--port", str(args.web_port)]))
+        out.append(Child("web", ["web", *web_bus, "--host", web_host, "--port", str(args.web_port)]))
     return out
 
 

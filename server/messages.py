@@ -67,13 +67,37 @@ class RecorderStatus(Message):
     started: float | None = None
 
 
-# --- P/robot/info and P/robot/world -------------------------------------------------------------
-class EffectorDescription(Message):
+# --- P/robot/info, P/robot/world and P/control/info -----------------------------------------------
+class EffectorInfo(Message):
+    """One effector of the robot: the one description every layer uses (the robot node's
+    ``P/robot/info``, the scenario and command rules of :mod:`server.scenario_checks`, the UI)."""
+
     name: str
     kind: Literal["plane", "point"]
     size: int                                    # wrench values: 6 (plane) or 3 (point)
     support: bool
     normal_force: tuple[float, float]            # N, [min once loaded, max]
+
+
+class FramePlacement(Message):
+    """A frame fixed on a joint of the model built from ``RobotModelDescription.urdf``."""
+
+    joint: str                                   # the parent joint's name (Pinocchio)
+    position: tuple[float, float, float]         # m, in the joint frame
+    quaternion: tuple[float, float, float, float]  # xyzw, in the joint frame
+
+
+class RobotModelDescription(Message):
+    """What a front end needs to draw and pose the robot without the project's model code: the URDF
+    text (Pinocchio builds the same joint order from it with a free-flyer base), its mesh URIs as
+    written (their bytes are served by ``P/robot/mesh``), the effector frames (some are extra frames
+    of the robot config, not in the URDF) and the default posture."""
+
+    urdf: str                                    # URDF XML
+    base: Literal["free_flyer"]
+    meshes: list[str]                            # mesh URIs of the URDF's <visual> elements
+    frames: dict[str, FramePlacement]            # effector name → its contact frame
+    q_default: list[float]                       # nq, Pinocchio layout, soles on z = 0
 
 
 class FrameHeader(Message):
@@ -99,16 +123,38 @@ class RobotDescription(Message):
     protocol: int
     robot: str
     joint_names: list[str]
-    effectors: list[EffectorDescription]
+    effectors: list[EffectorInfo]
     sensor_layout: SensorLayoutDescription
     control_dt: float                            # s
     epoch: int
     scenario: str | None
+    model: RobotModelDescription
+
+
+class WorldShape(Message):
+    """A world object as the box the simulator builds for it (a wall is a box behind its face)."""
+
+    type: Literal["wall", "box"]
+    size: tuple[float, float, float]             # m, full edge lengths along the box's own axes
+    position: tuple[float, float, float]         # m, world, centre
+    quaternion: tuple[float, float, float, float]  # xyzw, world
 
 
 class WorldMessage(Message):
     protocol: int
     world: list[dict[str, Any]]                  # docs/scenarios.md ``world:`` entries
+    shapes: list[WorldShape]                     # the same objects, in the same order, as boxes
+
+
+class ControlInfo(Message):
+    """``P/control/info``: what the control node accepts (the UI's menus and input bounds)."""
+
+    protocol: int
+    robot: str
+    modes: list[str]                             # controller modes of the ``controller`` command
+    scenarios: list[str]                         # scenario names the ``reset`` command accepts
+    max_speed: float                             # m/s, the ``move`` command's bound
+    max_angular_speed: float                     # rad/s
 
 
 # --- P/control/state ----------------------------------------------------------------------------
@@ -177,4 +223,5 @@ class ControlState(Message):
 
 
 MESSAGES = {"P/control/state": ControlState, "P/control/events": ControlEvent, "P/recorder/status": RecorderStatus,
-            "P/robot/info": RobotDescription, "P/robot/world": WorldMessage, "replies": Reply}
+            "P/robot/info": RobotDescription, "P/robot/world": WorldMessage, "P/control/info": ControlInfo,
+            "replies": Reply}

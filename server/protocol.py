@@ -8,7 +8,8 @@ Pure Python (struct + numpy): no Zenoh here, so clients and tests can share it.
   ``epoch``, ``flags``, ``time`` s) then float64 values. Packing writes into one preallocated buffer.
 - :func:`ok_reply` / :func:`error_reply`: the JSON replies of every queryable.
 - the JSON messages as pydantic models (:mod:`server.messages`, re-exported here): ``ControlState``,
-  ``Reply``, ``ControlEvent``, ``RecorderStatus``, ``RobotDescription``, ``WorldMessage``.
+  ``Reply``, ``ControlEvent``, ``RecorderStatus``, ``RobotDescription``, ``WorldMessage``,
+  ``ControlInfo``.
 
 Units are SI (rad, rad/s, N, N·m, s); frames and quaternion order (``xyzw``) follow
 ``docs/conventions.md``.
@@ -28,8 +29,9 @@ from server.messages import (  # noqa: F401 - the typed messages are part of the
     MESSAGES,
     ContactMessage,
     ControlEvent,
+    ControlInfo,
     ControlState,
-    EffectorDescription,
+    EffectorInfo,
     EffectorMessage,
     RecorderStatus,
     Reply,
@@ -71,6 +73,7 @@ class Keys:
         self.prefix = p
         self.robot_info = f"{p}/robot/info"           # queryable, JSON
         self.robot_world = f"{p}/robot/world"         # queryable, JSON
+        self.robot_mesh = f"{p}/robot/mesh"           # queryable: JSON {"uri"} → mesh bytes
         self.robot_request = f"{p}/robot/request"     # queryable, JSON: disturbance, reset
         self.robot_sensors = f"{p}/robot/sensors"     # 500 Hz, binary
         self.robot_commands = f"{p}/robot/commands"   # 500 Hz, binary
@@ -78,6 +81,7 @@ class Keys:
         self.robot_status = f"{p}/robot/status"       # 10 Hz + on change, JSON
         self.control_state = f"{p}/control/state"     # 50 Hz, JSON
         self.control_command = f"{p}/control/command"  # queryable, JSON
+        self.control_info = f"{p}/control/info"       # queryable, JSON
         self.control_events = f"{p}/control/events"   # on event, JSON
         self.recorder_request = f"{p}/recorder/request"  # queryable, JSON: start, stop, status
         self.recorder_status = f"{p}/recorder/status"  # 1 Hz + on change, JSON

@@ -16,6 +16,7 @@ from pydantic import BaseModel
 
 from server.messages import (
     ControlEvent,
+    ControlInfo,
     ControlState,
     RecorderStatus,
     Reply,
@@ -96,7 +97,7 @@ def test_every_key_of_the_docs_is_in_the_models_and_back():
     _compare(Reply, _json_block("## Teleop commands (`P/control/command`)"), "reply", problems)
     _compare(ControlState, _json_block("## Control state (`P/control/state`)"), "P/control/state", problems)
     for key, model in (("P/control/events", ControlEvent), ("P/recorder/status", RecorderStatus),
-                       ("P/robot/world", WorldMessage)):
+                       ("P/robot/world", WorldMessage), ("P/control/info", ControlInfo)):
         names, fields = _table_names(key), set(model.model_fields)
         assert names, key
         problems += [f"{key}.{k}: in the docs, not in {model.__name__}" for k in sorted(names - fields)]
@@ -123,7 +124,11 @@ def _free_port() -> int:
 def test_real_node_messages_parse_with_the_models(robot):
     """A robot node (MuJoCo, paced) and a control node on a Zenoh hub: the state once the link is ok,
     the robot description and world, an accepted and a refused command's replies and the events."""
+    import numpy as np
+
     from server.bus import Bus
+    from server.descriptions import mesh_files
+    from server.nodes.commands import LIVE_MODES
     from server.nodes.control import ControlNode
     from server.nodes.robot import RobotNode
     from server.scenario import load_scenario
@@ -153,7 +158,19 @@ def test_real_node_messages_parse_with_the_models(robot):
             info = RobotDescription.model_validate(bus.request(bus.keys.robot_info, {}, timeout=10.0))
             assert info.joint_names == list(robot.joint_names) and info.sensor_layout.sensor_bytes == 992
             world = WorldMessage.model_validate(bus.request(bus.keys.robot_world, {}, timeout=10.0))
-            assert len(world.world) == len(scn.world)
+            assert len(world.world) == len(scn.world) == len(world.shapes)
+            for obj, shape in zip(scn.world, world.shapes, strict=True):     # a wall's box lies behind its face
+                if obj.type == "wall":
+                    n = np.asarray(obj.normal, float) / np.linalg.norm(obj.normal)
+                    assert np.allclose(shape.position, np.asarray(obj.position) - 0.5 * obj.thickness * n, atol=1e-12)
+            control = ControlInfo.model_validate(bus.request(bus.keys.control_info, {}, timeout=10.0))
+            assert control.modes == list(LIVE_MODES) and "hand_support_disturbance" in control.scenarios
+            uri = info.model.meshes[0]
+            got = [r.ok.payload.to_bytes() for r in bus.session.get(bus.keys.robot_mesh, payload=json.dumps(
+                {"uri": uri}), timeout=10.0) if r.ok is not None]
+            assert got == [mesh_files(robot)[uri].read_bytes()]
+            refused = bus.request(bus.keys.robot_mesh, {"uri": "file:///etc/passwd"}, timeout=10.0)
+            assert refused["error"]["field"] == "uri" and refused["error"]["kind"] == "not_found"
             ok = Reply.model_validate(bus.request(bus.keys.control_command, {
                 "type": "move", "effector": "left_hand", "delta": [0.0, 0.0, 0.01]}, timeout=10.0))
             assert ok.ok and ok.error is None and "control_time" in ok.result

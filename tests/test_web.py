@@ -2,8 +2,9 @@
 
 The fake node is a Zenoh hub (a peer listening on a free loopback port) that plays the robot and
 control nodes of docs/protocol.md just enough for the UI: it publishes ``P/robot/truth`` and
-``P/control/state`` at 50 Hz, answers ``P/robot/world`` and ``P/control/command``, and holds the
-``P/alive/robot`` / ``P/alive/control`` liveliness tokens.
+``P/control/state`` at 50 Hz, answers ``P/robot/info``, ``P/robot/mesh``, ``P/robot/world`` and
+``P/control/info`` with the real producers' messages (:mod:`server.descriptions`), plays
+``P/control/command``, and holds the ``P/alive/robot`` / ``P/alive/control`` liveliness tokens.
 """
 
 from __future__ import annotations
@@ -41,6 +42,19 @@ def wait_for(pred, timeout=10.0, period=0.05):
             return value
         time.sleep(period)
     return pred()
+
+
+_DESCRIBED: dict = {}
+
+
+def _descriptions(robot):
+    """The real producers' P/robot/info and P/control/info and the mesh files, once per module."""
+    if id(robot) not in _DESCRIBED:
+        from server.descriptions import control_info, mesh_files, robot_description
+        from server.protocol import SensorLayout
+        _DESCRIBED[id(robot)] = (robot_description(robot, SensorLayout.from_robot(robot), 1, None),
+                                 control_info(robot), mesh_files(robot))
+    return _DESCRIBED[id(robot)]
 
 
 class FakeNodes:
@@ -81,8 +95,15 @@ class FakeNodes:
                                              "desired": M.translation.tolist(), "desired_quaternion": quat,
                                              "saturated": False}
         self.tokens = {n: self.session.liveliness().declare_token(self.k.alive(n)) for n in ("robot", "control")}
+        from server.descriptions import mesh_reply, world_message
+        self.info, self.control_info, meshes = _descriptions(robot)
+        self.world_message = world_message(self.world)
+        self.mesh = lambda request: mesh_reply(meshes, request)
         self._qbl = [self.session.declare_queryable(self.k.control_command, zenoh.handlers.FifoChannel(64)),
-                     self.session.declare_queryable(self.k.robot_world, zenoh.handlers.FifoChannel(8))]
+                     self.session.declare_queryable(self.k.robot_world, zenoh.handlers.FifoChannel(8)),
+                     self.session.declare_queryable(self.k.robot_info, zenoh.handlers.FifoChannel(8)),
+                     self.session.declare_queryable(self.k.robot_mesh, zenoh.handlers.FifoChannel(64)),
+                     self.session.declare_queryable(self.k.control_info, zenoh.handlers.FifoChannel(8))]
         self._stop = threading.Event()
         self._threads = [threading.Thread(target=self._serve, args=(qb,), daemon=True) for qb in self._qbl]
         self._threads.append(threading.Thread(target=self._publish, daemon=True))
@@ -99,8 +120,18 @@ class FakeNodes:
                 time.sleep(0.005)
                 continue
             with query:
-                if str(query.key_expr).endswith("robot/world"):
-                    query.reply(query.key_expr, json.dumps(self.world))
+                key = str(query.key_expr)
+                if key.endswith("robot/mesh"):
+                    answer = self.mesh(json.loads(query.payload.to_bytes()))
+                    if isinstance(answer, bytes):
+                        query.reply(query.key_expr, answer, encoding=zenoh.Encoding.APPLICATION_OCTET_STREAM)
+                    else:
+                        query.reply(query.key_expr, json.dumps(answer), encoding=zenoh.Encoding.APPLICATION_JSON)
+                    continue
+                described = {"robot/world": self.world_message, "robot/info": self.info,
+                             "control/info": self.control_info}
+                if key.split("/", 1)[1] in described:
+                    query.reply(query.key_expr, json.dumps(described[key.split("/", 1)[1]]))
                     continue
                 cmd = json.loads(query.payload.to_bytes())
                 query.reply(query.key_expr, json.dumps(self.apply(cmd)))
@@ -193,6 +224,28 @@ def test_quaternion_border_conversions_round_trip():
     assert np.allclose(xyzw_to_wxyz([0, 0, 0, 1]), [1, 0, 0, 0])
 
 
+def test_the_robot_from_the_bus_messages_poses_the_frames_as_the_controller(robot):
+    """The UI's robot (the URDF text and frame placements of P/robot/info, nothing of the project's
+    model code) puts every effector frame where the controller's model does: a random posture,
+    1e-9 m / 1e-9 of the rotation."""
+    import pinocchio as pin
+
+    from server.messages import ControlInfo, RobotDescription
+    from web.robot_model import RobotView
+    info, control, _ = _descriptions(robot)
+    view = RobotView.from_messages(RobotDescription.model_validate(info), ControlInfo.model_validate(control))
+    assert view.joint_names == list(robot.joint_names) and list(view.effectors) == list(robot.effectors)
+    assert np.allclose(view.q_default, robot.q_default, atol=0)
+    q = pin.randomConfiguration(robot.model, -np.ones(robot.model.nq), np.ones(robot.model.nq))
+    data, mine = robot.model.createData(), view.model.createData()
+    pin.framesForwardKinematics(robot.model, data, q)
+    pin.forwardKinematics(view.model, mine, q)
+    for name, M in view.frame_poses(mine).items():
+        ref = data.oMf[robot.frame_ids[name]]
+        assert np.allclose(M.translation, ref.translation, atol=1e-9), name
+        assert np.allclose(M.rotation, ref.rotation, atol=1e-9), name
+
+
 def test_reply_descriptions_name_the_field():
     ok = describe_reply({"type": "push"}, {"ok": True, "protocol": 1, "type": "push", "result": {}})
     assert ok.ok and ok.message == "push: ok"
@@ -225,7 +278,7 @@ def test_bus_client_reads_streams_liveliness_and_sends_commands(nodes):
         assert wait_for(lambda: bus.latest("state")[1] is not None)
         seq, state, age = bus.latest("state")
         assert state["mode"] == "seiko" and age < 1.0
-        assert bus.query_json(bus.keys.robot_world)[0]["type"] == "wall"
+        assert bus.query_json(bus.keys.robot_world)["world"][0]["type"] == "wall"
         bus.send({"type": "push", "effector": "left_hand", "normal_force": -1.0})
         bus.send({"type": "contact", "effector": "left_hand", "enabled": True})
         replies = wait_for(lambda: bus.pop_replies() if len(nodes.commands) >= 2 else None)

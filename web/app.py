@@ -1,9 +1,11 @@
 """The browser teleoperation UI (viser), a bridge to the bus: ``python -m web`` / ``seiko web``.
 
     python -m web [--host 127.0.0.1] [--port 8080] [--connect tcp/127.0.0.1:7448 | --zenoh-config F]
-                  [--prefix seiko] [--robot NAME|PATH] [--rate 25]
+                  [--prefix seiko] [--rate 25] [--wait 60]
 
-It talks to the control node only through Zenoh (docs/protocol.md): it reads ``P/robot/truth``,
+It talks to the other nodes only through Zenoh (docs/protocol.md): at start it asks for the robot
+(``P/robot/info`` with its URDF text, ``P/robot/mesh`` for each mesh) and for what the control node
+accepts (``P/control/info``: modes, scenarios, speed bound); then it reads ``P/robot/truth``,
 ``P/control/state``, ``P/control/events``, ``P/robot/status``, the liveliness tokens ``P/alive/**``
 and the world (``P/robot/world``), and sends every operator action as a ``P/control/command`` query.
 
@@ -26,8 +28,8 @@ import sys  # noqa: E402
 import threading  # noqa: E402
 import time  # noqa: E402
 
-from controller.robots import DEFAULT_ROBOT  # noqa: E402
 from server.bus import make_config  # noqa: E402
+from server.messages import WorldMessage  # noqa: E402
 from server.protocol import DEFAULT_PREFIX  # noqa: E402
 
 log = logging.getLogger("web")
@@ -47,8 +49,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--listen", metavar="ENDPOINT", action="append", default=[],
                    help="be a peer listening on ENDPOINT instead of a client of the hub")
     p.add_argument("--prefix", default=DEFAULT_PREFIX, help="key prefix P (default seiko)")
-    p.add_argument("--robot", default=DEFAULT_ROBOT,
-                   help="robot config (for the meshes and effectors; default %(default)s)")
+    p.add_argument("--wait", type=float, default=60.0,
+                   help="seconds to wait for the robot and control nodes' descriptions at start (default 60)")
     p.add_argument("--rate", type=float, default=float(os.environ.get("SEIKO_WEB_RATE", 25.0)),
                    help="3D scene updates per second (default 25, or env SEIKO_WEB_RATE)")
     p.add_argument("--quiet", action="store_true", help="no viser banner")
@@ -65,7 +67,7 @@ class WorldFetcher(threading.Thread):
         self.wanted.set()
         self.stop = threading.Event()
         self.lock = threading.Lock()
-        self.result: list | None = None
+        self.result: tuple[list, list] | None = None     # (entries, shapes)
         self.seq = 0
 
     def run(self) -> None:
@@ -74,12 +76,13 @@ class WorldFetcher(threading.Thread):
                 continue
             raw = self.bus.query_json(self.bus.keys.robot_world, timeout=2.0)
             objects = world_objects(raw)
-            if objects is None:
-                self.stop.wait(1.0)        # no robot node yet: retry
+            shapes = world_shapes(raw)
+            if objects is None or shapes is None:
+                self.stop.wait(1.0)        # no robot node yet (or a refused reply, logged): retry
                 continue
             self.wanted.clear()
             with self.lock:
-                self.result, self.seq = objects, self.seq + 1
+                self.result, self.seq = (objects, shapes), self.seq + 1
 
 
 def world_objects(raw) -> list | None:
@@ -93,40 +96,57 @@ def world_objects(raw) -> list | None:
     return None
 
 
+def world_shapes(raw) -> list | None:
+    """The boxes of a ``P/robot/world`` reply (:class:`server.messages.WorldMessage`), or ``None``."""
+    if not isinstance(raw, dict) or "shapes" not in raw:
+        return None
+    try:
+        return WorldMessage.model_validate(raw).shapes
+    except ValueError as exc:
+        log.warning("P/robot/world refused: %s", exc)
+        return None
+
+
 class WebApp:
     """Everything the UI owns; :meth:`run` is the UI loop."""
 
     def __init__(self, args: argparse.Namespace):
         import viser
 
-        from controller.robot import load_robot
-        from server.scenario import list_scenarios
         from web import viser_events
         from web.bus import BusClient
         from web.panels import ContactPanel, ControlPanel, TargetPanel
         from web.plots import PlotsPanel
+        from web.robot_model import fetch_robot
         from web.scene import SceneView
         from web.status import StatusPanel
 
         self.args = args
-        self.robot = load_robot(args.robot)
         conf = make_config(config_file=args.zenoh_config, connect=args.connect or None, listen=args.listen or None)
         self.bus = BusClient(conf, prefix=args.prefix)
+        try:
+            self.robot = fetch_robot(self.bus, timeout=args.wait)
+        except BaseException:
+            self.bus.close()
+            raise
         viser_events.install()           # before the server creates its message buffers
         self.server = viser.ViserServer(host=args.host, port=args.port, label="SEIKO Teleop",
                                         verbose=not args.quiet)
         self.server.gui.configure_theme(control_width="large", show_logo=False, show_share_button=False)
         self.status = StatusPanel(self.server)
-        self.scene = SceneView(self.server, self.robot, self.bus.send)
+        self.scene = SceneView(self.server, self.robot, self._mesh, self.bus.send)
         self.contacts = ContactPanel(self.server, self.robot, self.bus.send)
         self.targets = TargetPanel(self.server, self.robot, self.scene.targets)
-        self.control = ControlPanel(self.server, self.bus.send, [s.name for s in list_scenarios()])
+        self.control = ControlPanel(self.server, self.bus.send, self.robot.scenarios, self.robot.modes)
         self.plots = PlotsPanel(self.server, list(self.robot.effectors), self.robot.joint_names)
         self.world = WorldFetcher(self.bus)
         self.stop = threading.Event()
         self._world_seq = 0
         self._robot_alive = False
         self._last_seq, self._last_panel, self._last_plot = -1, 0.0, 0.0
+
+    def _mesh(self, uri: str) -> bytes | None:
+        return self.bus.query_bytes(self.bus.keys.robot_mesh, {"uri": uri})
 
     @property
     def url(self) -> str:
@@ -162,7 +182,7 @@ class WebApp:
             world, wseq = self.world.result, self.world.seq
         if wseq != self._world_seq and world is not None:
             self._world_seq = wseq
-            self.scene.set_world(world)
+            self.scene.set_world(*world)
         _, truth, _ = self.bus.latest("truth")
         seq, state, age = self.bus.latest("state")
         self.scene.update(truth, state, show_ghost=self.targets.show_ghost.value)

@@ -180,6 +180,22 @@ class BusClient:
             log.warning("query %s failed: %s", key, exc)
         return None
 
+    def query_bytes(self, key: str, request: dict, timeout: float = 5.0) -> bytes | None:
+        """The payload of the first OK, non-JSON reply to ``key`` with the JSON ``request`` (a mesh of
+        ``P/robot/mesh``), or ``None`` (no answer, or an error reply: logged)."""
+        try:
+            for reply in self.session.get(key, payload=json.dumps(request), timeout=timeout,
+                                          encoding=zenoh.Encoding.APPLICATION_JSON):
+                if reply.ok is None:
+                    continue
+                if str(reply.ok.encoding).startswith("application/json"):
+                    log.warning("%s %s: %s", key, request, reply.ok.payload.to_string()[:200])
+                    return None
+                return reply.ok.payload.to_bytes()
+        except Exception as exc:   # noqa: BLE001 - a transport failure is reported as "no answer"
+            log.warning("query %s failed: %s", key, exc)
+        return None
+
     # --- commands -------------------------------------------------------------------------------------
     def send(self, command: dict, coalesce: str | None = None) -> None:
         """Queue a teleop command; with ``coalesce``, a newer command of the same key replaces it."""

@@ -14,12 +14,10 @@ import time
 import numpy as np
 import viser
 
-from controller.pipeline import ROBOT_MODES
-from controller.robot import Robot
 from server.messages import RecorderStatus
+from web.robot_model import RobotView
 from web.targets import TargetGizmos
 
-MODES = ROBOT_MODES             # the live controller modes (controller.pipeline.ROBOT_MODES)
 MIRROR_GRACE = 2.0     # s after a user's choice before a widget mirrors the bus state again
 DEFAULT_SCENARIO = "(current robot, no scenario)"
 PHASE_LABELS = {
@@ -58,7 +56,7 @@ def phase_html(name: str, c: dict | None) -> str:
 class ContactPanel:
     """Per effector: its phase, enable / disable, the surface normal (hands) and pushing mode."""
 
-    def __init__(self, server: viser.ViserServer, robot: Robot, send):
+    def __init__(self, server: viser.ViserServer, robot: RobotView, send):
         self.send = send
         self.phase_md: dict[str, viser.GuiHtmlHandle] = {}
         self.enable: dict[str, viser.GuiButtonHandle] = {}
@@ -83,8 +81,8 @@ class ContactPanel:
                             max=(1.0, 1.0, 1.0), step=0.1,
                             hint="surface normal toward the robot, world frame; 0 0 0 lets the controller choose")
                     self.push[name] = gui.add_slider(
-                        f"{label} push (N)", min=float(eff.normal_force_min), max=float(eff.normal_force_max), step=1.0,
-                        initial_value=float(eff.normal_force_min),
+                        f"{label} push (N)", min=float(eff.normal_force[0]), max=float(eff.normal_force[1]), step=1.0,
+                        initial_value=float(eff.normal_force[0]),
                         hint="pushing mode: drive the normal force toward this value (enabled contacts)")
                     self.stop_push[name] = gui.add_button(f"Stop {label} pushing", color="gray")
                     self._wire(name)
@@ -133,10 +131,10 @@ class ContactPanel:
 class TargetPanel:
     """Target speed, the ghost toggle and the deterministic target input (number fields + Move)."""
 
-    def __init__(self, server: viser.ViserServer, robot: Robot, targets: TargetGizmos):
+    def __init__(self, server: viser.ViserServer, robot: RobotView, targets: TargetGizmos):
         self.targets = targets
         gui = server.gui
-        vmax = float(robot.commands.max_velocity[0])
+        vmax = float(robot.max_speed)
         with gui.add_folder("Targets", expand_by_default=True):
             gui.add_markdown("Drag a free effector's gizmo to move its target. Locked (faded) while in contact. "
                              "Red line: target saturated (retargeted pose apart).")
@@ -185,13 +183,16 @@ class TargetPanel:
 
 
 class ControlPanel:
-    """Controller mode, a torso push, scenario + reset, and recording start / stop."""
+    """Controller mode, a torso push, scenario + reset, and recording start / stop. ``modes`` and
+    ``scenarios``: what the control node accepts (``P/control/info``)."""
 
-    def __init__(self, server: viser.ViserServer, send, scenarios: list[str]):
+    def __init__(self, server: viser.ViserServer, send, scenarios: list[str], modes: list[str]):
         self.send = send
+        self.modes = tuple(modes)
         gui = server.gui
         with gui.add_folder("Control", expand_by_default=True):
-            self.mode = gui.add_dropdown("Controller", options=MODES, initial_value="seiko")
+            self.mode = gui.add_dropdown("Controller", options=self.modes,
+                                         initial_value="seiko" if "seiko" in self.modes else self.modes[0])
             with gui.add_folder("Disturbance", expand_by_default=False):
                 self.body = gui.add_text("Body", initial_value="torso")
                 self.force = gui.add_vector3("Force (N, world)", initial_value=(40.0, 0.0, 0.0), step=1.0)
@@ -244,7 +245,7 @@ class ControlPanel:
             return
         mode = state.get("mode")
         recent = time.monotonic() - self._mode_user_time < MIRROR_GRACE
-        if mode in MODES and self.mode.value != mode and not recent:
+        if mode in self.modes and self.mode.value != mode and not recent:
             self.mode.value = mode          # mirrored; the callback ignores server-side assignments
         rec = recording_status(state.get("recording"))
         active = rec is not None and rec.recording

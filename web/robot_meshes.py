@@ -1,5 +1,9 @@
 """A robot drawn in viser from its URDF meshes, posed by a Pinocchio configuration ``q``.
 
+Everything comes from the bus: the URDF text of ``P/robot/info`` (``model.urdf``) and each mesh's
+bytes from ``P/robot/mesh`` by the URI the URDF writes (``package://…``), so the UI needs no copy
+of the robot's files.
+
 viser's ``ViserUrdf`` needs yourdfpy (an optional extra of viser 1.1, not installed here) and its
 actuated-joint order; posing the meshes with Pinocchio's own forward kinematics takes the
 project's ``q`` (``[x y z, qx qy qz qw, joints…]``, Pinocchio layout) as it is, floating base
@@ -17,22 +21,23 @@ translucent ghost uses 2 cm (28 k).
 
 from __future__ import annotations
 
+import io
 import xml.etree.ElementTree as ET
+from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
 import trimesh
 import viser
 
-from sim.urdf import resolve_uri
 from web.frames import mat_to_wxyz
 
 TOLERANCE = 1e-3          # rad or m: smaller posture changes are not sent to the browsers
 DEFAULT_RGBA = (0.9, 0.9, 0.9, 1.0)     # pinocchio's default visual colour
 _VISUALS: dict[str, list] = {}
-_MESHES: dict[tuple[str, float], tuple[np.ndarray, np.ndarray] | None] = {}
+_MESHES: dict[tuple[str, str, float], tuple[np.ndarray, np.ndarray] | None] = {}
+MeshSource = Callable[[str], "bytes | None"]      # mesh URI → its file's bytes (``P/robot/mesh``), or None
 
 
 @dataclass(frozen=True)
@@ -43,7 +48,7 @@ class Visual:
     link: str
     origin: pin.SE3
     shape: str                      # "mesh" | "box" | "cylinder" | "sphere"
-    file: Path | None
+    uri: str | None                 # mesh: the URI as the URDF writes it
     scale: tuple[float, float, float]
     size: tuple[float, ...]         # box: full lengths; cylinder: (radius, length); sphere: (radius,)
     rgba: tuple[float, float, float, float]
@@ -53,16 +58,16 @@ def _floats(text: str | None, default: tuple[float, ...]) -> tuple[float, ...]:
     return tuple(float(x) for x in text.split()) if text else default
 
 
-def urdf_visuals(urdf_path: Path, package_dir: Path) -> list[Visual]:
-    """Every ``<visual>`` element with its material colour (inline or a named top-level material).
+def urdf_visuals(urdf: str) -> list[Visual]:
+    """Every ``<visual>`` element of the URDF text with its material colour (inline or a named
+    top-level material).
 
     Parsed from the XML rather than with ``pinocchio.buildGeomFromUrdf``, which also builds a
     collision BVH per mesh (seconds on a full humanoid) that a display does not need.
     """
-    key = f"{urdf_path}|{package_dir}"
-    if key in _VISUALS:
-        return _VISUALS[key]
-    root = ET.parse(urdf_path).getroot()
+    if urdf in _VISUALS:
+        return _VISUALS[urdf]
+    root = ET.fromstring(urdf)
 
     def colour(material) -> tuple | None:
         c = material.find("color") if material is not None else None
@@ -79,9 +84,9 @@ def urdf_visuals(urdf_path: Path, package_dir: Path) -> list[Visual]:
             rpy = _floats(origin.get("rpy") if origin is not None else None, (0.0, 0.0, 0.0))
             mat = el.find("material")
             rgba = (colour(mat) or named.get(mat.get("name"))) if mat is not None else None
-            file, size = None, ()
+            uri, size = None, ()
             if g.tag == "mesh":
-                file = resolve_uri(g.get("filename"), package_dir, urdf_path.parent)
+                uri = g.get("filename")
             elif g.tag == "box":
                 size = _floats(g.get("size"), (0.1, 0.1, 0.1))
             elif g.tag == "cylinder":
@@ -91,9 +96,9 @@ def urdf_visuals(urdf_path: Path, package_dir: Path) -> list[Visual]:
             else:
                 continue
             out.append(Visual(f"{link.get('name')}_{i}", link.get("name"),
-                              pin.SE3(pin.rpy.rpyToMatrix(np.array(rpy)), np.array(xyz)), g.tag, file,
+                              pin.SE3(pin.rpy.rpyToMatrix(np.array(rpy)), np.array(xyz)), g.tag, uri,
                               _floats(g.get("scale"), (1.0, 1.0, 1.0)), size, tuple(rgba or DEFAULT_RGBA)))
-    _VISUALS[key] = out
+    _VISUALS[urdf] = out
     return out
 
 
@@ -117,10 +122,18 @@ def cluster_vertices(vertices: np.ndarray, faces: np.ndarray, cell: float) -> tu
     return merged, f[np.sort(first)]
 
 
-def _mesh(file: Path, scale, cell: float) -> tuple[np.ndarray, np.ndarray] | None:
-    key = (str(file), float(cell))
+def _mesh(robot: str, uri: str, fetch: MeshSource, scale, cell: float) -> tuple[np.ndarray, np.ndarray] | None:
+    """The simplified mesh of ``uri`` (fetched once per robot, URI and cell); None if unavailable."""
+    key = (robot, uri, float(cell))
     if key not in _MESHES:
-        loaded = trimesh.load(str(file), force="mesh", process=False) if file.exists() else None
+        data = fetch(uri)
+        loaded = None
+        if data:
+            try:
+                loaded = trimesh.load(io.BytesIO(data), file_type=uri.rsplit(".", 1)[-1].lower(), force="mesh",
+                                      process=False)
+            except (ValueError, KeyError, IndexError, TypeError):
+                loaded = None
         if isinstance(loaded, trimesh.Trimesh) and len(loaded.faces):
             vertices = np.asarray(loaded.vertices, float) * np.asarray(scale, float)
             _MESHES[key] = cluster_vertices(vertices, np.asarray(loaded.faces, np.int64), cell)
@@ -129,14 +142,15 @@ def _mesh(file: Path, scale, cell: float) -> tuple[np.ndarray, np.ndarray] | Non
     return _MESHES[key]
 
 
-def _visual_meshes(model: pin.Model, urdf_path: Path, package_dir: Path, cell: float) -> list:
+def _visual_meshes(robot, fetch: MeshSource, cell: float) -> list:
     """``(name, parent joint, placement in the joint frame, (vertices, faces) or None, visual)``."""
     out = []
-    for v in urdf_visuals(urdf_path, package_dir):
+    model = robot.model
+    for v in urdf_visuals(robot.urdf):
         if not model.existFrame(v.link):
             continue
         frame = model.frames[model.getFrameId(v.link)]
-        mesh = _mesh(v.file, v.scale, cell) if v.shape == "mesh" and v.file is not None else None
+        mesh = _mesh(robot.name, v.uri, fetch, v.scale, cell) if v.shape == "mesh" and v.uri else None
         out.append((v.name, int(frame.parentJoint), frame.placement * v.origin, mesh, v))
     return out
 
@@ -147,12 +161,12 @@ class RobotMeshes:
     The joint frames form the kinematic tree (``<root>/j1/j2/…``), each placed relative to its
     parent (``liMi``), so an update sends only the joints that moved (the free-flyer is ``j1``).
     ``color``/``opacity`` override the URDF colours (the translucent ghost of the desired posture).
+    ``robot``: a :class:`web.robot_model.RobotView`; ``fetch``: the mesh bytes of a URI.
     """
 
-    def __init__(self, server: viser.ViserServer, model: pin.Model, urdf_path: Path, package_dir: Path,
-                 root: str, color: tuple[int, int, int] | None = None, opacity: float | None = None,
-                 cell: float = 0.01):
-        self.model = model
+    def __init__(self, server: viser.ViserServer, robot, fetch: MeshSource, root: str,
+                 color: tuple[int, int, int] | None = None, opacity: float | None = None, cell: float = 0.01):
+        model = self.model = robot.model
         self.data = model.createData()
         self.root = root
         self._last_q: np.ndarray | None = None
@@ -166,7 +180,7 @@ class RobotMeshes:
             jm = model.joints[j]
             self._q_slices[j] = slice(jm.idx_q, jm.idx_q + jm.nq)
         self.triangles = 0
-        for name, joint, placement, mesh, visual in _visual_meshes(model, urdf_path, package_dir, cell):
+        for name, joint, placement, mesh, visual in _visual_meshes(robot, fetch, cell):
             rgb = tuple(int(255 * min(max(c, 0.0), 1.0)) for c in visual.rgba[:3]) if color is None else color
             kw = dict(wxyz=mat_to_wxyz(placement.rotation), position=placement.translation)
             node = f"{paths[joint]}/{name}"

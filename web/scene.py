@@ -17,9 +17,10 @@ import numpy as np
 import pinocchio as pin
 import viser
 
-from controller.robot import Robot
-from web.frames import as_rotation, mat_to_wxyz, rpy_to_mat
-from web.robot_meshes import RobotMeshes
+from server.messages import WorldShape
+from web.frames import as_rotation, xyzw_to_wxyz
+from web.robot_meshes import MeshSource, RobotMeshes
+from web.robot_model import RobotView
 from web.targets import TargetGizmos
 
 FORCE_SCALE = 0.001           # m per N
@@ -34,22 +35,23 @@ ACTIVE_PHASES = ("enabling", "enabled", "disabling")
 
 
 class SceneView:
-    """Owns every scene node; ``send`` queues a teleop command (the gizmos use it)."""
+    """Owns every scene node; ``send`` queues a teleop command (the gizmos use it); ``fetch`` gives
+    a mesh's bytes by URI (``P/robot/mesh``)."""
 
-    def __init__(self, server: viser.ViserServer, robot: Robot, send, ghost_opacity: float = 0.25):
+    def __init__(self, server: viser.ViserServer, robot: RobotView, fetch: MeshSource, send,
+                 ghost_opacity: float = 0.25):
         self.server = server
         self.robot = robot
         scene = server.scene
         scene.set_up_direction("+z")
         scene.configure_default_lights(enabled=True, cast_shadow=False)   # shadows cost software WebGL a lot
         scene.add_grid("/floor", width=6.0, height=6.0, plane="xy", cell_size=0.25, section_size=1.0)
-        self.body = RobotMeshes(server, robot.model, robot.urdf_path, robot.package_dir, "/robot")
-        self.ghost = RobotMeshes(server, robot.model, robot.urdf_path, robot.package_dir, "/ghost",
-                                 color=GHOST_RGB, opacity=ghost_opacity, cell=0.02)
+        self.body = RobotMeshes(server, robot, fetch, "/robot")
+        self.ghost = RobotMeshes(server, robot, fetch, "/ghost", color=GHOST_RGB, opacity=ghost_opacity, cell=0.02)
         self.ghost.visible = False
         self._data = robot.model.createData()
         self._world_nodes: list = []
-        self.world: list[dict] = []
+        self.world: list[dict] = []           # the P/robot/world entries (docs/scenarios.md)
         self._arrows: dict[tuple[str, str], viser.SceneNodeHandle] = {}
         self._cops: dict[tuple[str, str], viser.SceneNodeHandle] = {}
         for name, eff in robot.effectors.items():
@@ -68,36 +70,16 @@ class SceneView:
         server.initial_camera.look_at = (0.15 * s, 0.0, 0.75 * s)
 
     # --- world -------------------------------------------------------------------------------------
-    def set_world(self, objects: list[dict]) -> None:
-        """Replace the environment objects (``P/robot/world``: ``wall`` / ``box`` entries)."""
+    def set_world(self, objects: list[dict], shapes: list[WorldShape]) -> None:
+        """Replace the environment objects (``P/robot/world``: the entries and, in the same order,
+        the boxes the simulator builds for them)."""
         for node in self._world_nodes:
             node.remove()
-        self._world_nodes = []
         self.world = list(objects)
-        for i, obj in enumerate(objects):
-            try:
-                node = self._add_object(i, obj)
-            except (KeyError, TypeError, ValueError) as exc:
-                node = self.server.scene.add_label(f"/world/{i}_bad", f"bad world object {i}: {exc}")
-            if node is not None:
-                self._world_nodes.append(node)
-
-    def _add_object(self, i: int, obj: dict):
-        kind = obj.get("type")
-        if kind == "wall":
-            from sim.spec import Wall  # the simulator's own wall geometry (imports MuJoCo: lazily)
-            from sim.world import wall_frame
-            wall = Wall(**obj)
-            R, centre = wall_frame(wall)
-            return self.server.scene.add_box(
-                f"/world/{i}_wall", color=WORLD_RGB, opacity=0.6,
-                dimensions=(wall.size[0], wall.size[1], wall.thickness), wxyz=mat_to_wxyz(R), position=centre)
-        if kind == "box":
-            return self.server.scene.add_box(
-                f"/world/{i}_box", color=WORLD_RGB, opacity=0.85, dimensions=tuple(obj["size"]),
-                wxyz=mat_to_wxyz(rpy_to_mat(obj.get("rpy", (0, 0, 0)))), position=tuple(obj["position"]))
-        return self.server.scene.add_label(f"/world/{i}_unknown", f"unknown object type {kind!r}",
-                                           position=tuple(obj.get("position", (0, 0, 0))))
+        self._world_nodes = [self.server.scene.add_box(
+            f"/world/{i}_{shape.type}", color=WORLD_RGB, opacity=0.6 if shape.type == "wall" else 0.85,
+            dimensions=shape.size, wxyz=xyzw_to_wxyz(shape.quaternion), position=shape.position)
+            for i, shape in enumerate(shapes)]
 
     # --- per frame ---------------------------------------------------------------------------------
     def update(self, truth: dict | None, state: dict | None, show_ghost: bool = True) -> None:
@@ -119,8 +101,8 @@ class SceneView:
             return {}
         q = q.copy()
         q[3:7] /= max(np.linalg.norm(q[3:7]), 1e-12)
-        pin.framesForwardKinematics(self.robot.model, self._data, q)
-        return {n: self._data.oMf[f] for n, f in self.robot.frame_ids.items()}
+        pin.forwardKinematics(self.robot.model, self._data, q)
+        return self.robot.frame_poses(self._data)
 
     def _update_forces(self, q: np.ndarray | None, state: dict | None) -> None:
         poses = self._frame_poses(q)

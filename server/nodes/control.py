@@ -44,6 +44,7 @@ import zenoh
 from controller.estimation import Measurements
 from controller.robot import place_on_floor
 from server.bus import Bus, Latest, serve_queries
+from server.descriptions import control_info
 from server.nodes.commands import LIVE_MODES, QueuedDisturbances
 from server.nodes.control_commands import CommandService
 from server.nodes.control_publisher import StatePublisher
@@ -107,6 +108,7 @@ class ControlNode(CommandService, StatePublisher):
         self._init_failed_epoch, self._init_failed_at = None, 0.0
         self.ticked = threading.Event()             # set after each tick's command is out
         self.robot_status, self.recorder_status = Latest(), Latest()
+        self.control_info = control_info(robot)     # the P/control/info reply
         s = bus.session
         self.sub = s.declare_subscriber(self.keys.robot_sensors, zenoh.handlers.RingChannel(1))
         self.pub_cmd = bus.frame_publisher(self.keys.robot_commands)
@@ -117,7 +119,8 @@ class ControlNode(CommandService, StatePublisher):
                       s.declare_subscriber(self.keys.recorder_status, lambda smp: self.recorder_status.put(
                           smp.payload.to_bytes()))]
         self._servers = [serve_queries(s, self.keys.control_command, self._command, "control commands"),
-                         serve_queries(s, f"{self.keys.prefix}/control/stats", self._stats_query, "stats")]
+                         serve_queries(s, f"{self.keys.prefix}/control/stats", self._stats_query, "stats"),
+                         serve_queries(s, self.keys.control_info, lambda q: self.control_info, "control info")]
 
     # --- (re)initialisation ---------------------------------------------------------------------
     def _initialise(self, epoch: int) -> bool:

@@ -25,6 +25,7 @@ from collections import deque
 import numpy as np
 
 from server.bus import Bus, Latest, query_json, serve_queries
+from server.descriptions import mesh_files, mesh_reply, model_description, robot_description, world_message
 from server.nodes.commands import first_error
 from server.nodes.state import RollingWindow
 from server.protocol import (
@@ -34,13 +35,9 @@ from server.protocol import (
     LINK_TIMEOUT_S,
     PROTOCOL,
     SENSOR_MAGIC,
-    EffectorDescription,
     FrameError,
     FrameWriter,
-    RobotDescription,
     SensorLayout,
-    SensorLayoutDescription,
-    WorldMessage,
     error_reply,
     floats,
     ok_reply,
@@ -114,24 +111,26 @@ class RobotNode:
         self.commands, self._command_count = Latest(), 0          # callback → latest command frame (bytes)
         self.sub_commands = s.declare_subscriber(self.keys.robot_commands,
                                                  lambda smp: self.commands.put(smp.payload.to_bytes()))
+        self._model, self._meshes = model_description(robot), mesh_files(robot)
         self._servers = [serve_queries(s, self.keys.robot_info, lambda q: self.info(), "robot info"),
+                         serve_queries(s, self.keys.robot_mesh, self._mesh,
+                                       "robot meshes"),
                          serve_queries(s, self.keys.robot_world, lambda q: self.world(), "robot world"),
                          serve_queries(s, self.keys.robot_request, self._request, "robot request")]
 
     # --- descriptions ---------------------------------------------------------------------
     def info(self) -> dict:
-        r = self.robot
-        return RobotDescription(
-            protocol=PROTOCOL, robot=r.name, joint_names=list(r.joint_names),
-            effectors=[EffectorDescription(name=n, kind=e.kind, size=e.size, support=e.support,
-                                           normal_force=(e.normal_force_min, e.normal_force_max))
-                       for n, e in r.effectors.items()],
-            sensor_layout=SensorLayoutDescription.model_validate(self.layout.describe()), control_dt=self.dt,
-            epoch=self.epoch, scenario=self.scenario.name if self.scenario is not None else None).to_json()
+        return robot_description(self.robot, self.layout, self.epoch,
+                                 self.scenario.name if self.scenario is not None else None, self._model)
+
+    def _mesh(self, query) -> bytes | dict:
+        try:
+            return mesh_reply(self._meshes, query_json(query))
+        except ValueError as exc:
+            return error_reply("", f"not JSON: {exc}")
 
     def world(self) -> dict:
-        objs = [o.model_dump(mode="json") for o in (self.scenario.world if self.scenario is not None else [])]
-        return WorldMessage(protocol=PROTOCOL, world=objs).to_json()
+        return world_message(self.scenario.world if self.scenario is not None else [])
 
     def status(self) -> dict:
         age = None if self.last_command_time is None else time.monotonic() - self.last_command_time
