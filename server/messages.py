@@ -15,9 +15,15 @@ from __future__ import annotations
 
 from typing import Any, Literal
 
+import numpy as np
 from pydantic import BaseModel, ConfigDict
 
 Vector = list[float | None]          # a non-finite number travels as null
+
+
+def vector(v: Vector | None) -> np.ndarray:
+    """A message vector as a float array, null entries (non-finite numbers) as NaN."""
+    return np.array([np.nan if x is None else x for x in (v or ())], float)
 
 
 class Message(BaseModel):
@@ -200,7 +206,16 @@ class SolverMessage(Message):
     init_failures: int
 
 
-class ControlState(Message):
+class DesiredState(Message):
+    """The retargeted (desired) state of the control state: what a recording logs
+    (:meth:`server.recording.Recorder.log_state`), from the live message or the lockstep runner's tick."""
+
+    contacts: dict[str, ContactMessage]
+    effectors: dict[str, EffectorMessage]
+    q_desired: Vector                            # nq, Pinocchio layout
+
+
+class ControlState(DesiredState):
     protocol: int
     mode: str
     time: float | None                           # s, robot time of the last sensor frame
@@ -212,9 +227,6 @@ class ControlState(Message):
     fell: bool
     robot_state: str | None
     recording: RecorderStatus | None
-    contacts: dict[str, ContactMessage]
-    effectors: dict[str, EffectorMessage]
-    q_desired: Vector                            # nq, Pinocchio layout
     joint_command: Vector                        # n, rad
     joints_measured: Vector | None
     imu_quaternion: Vector | None

@@ -41,8 +41,9 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from controller.contacts import center_of_pressure
-from controller.geometry import matrix_to_quat_xyzw, rpy_to_matrix
+from server.messages import DesiredState, vector
 from server.protocol import RERUN_GRPC_PORT, RERUN_WEB_PORT, rerun_urls
+from server.rotations import matrix_to_xyzw, rpy_to_matrix
 
 ARROW_SCALE = 1e-3          # m per N for the contact-force arrows in the 3D view
 APPLICATION_ID = "seiko_teleop"
@@ -255,58 +256,62 @@ class Recorder:
         self.close()
 
     # --- what a tick of the stack produces -------------------------------------------------
-    def log_measured(self, t: float, retargeter, measured_wrenches: dict[str, np.ndarray],
+    def log_measured(self, t: float, state: DesiredState, measured_wrenches: dict[str, np.ndarray],
                      joint_torques: np.ndarray, controller_ms: float, tick_ms: float) -> None:
         """Buffer the measured side at ``t`` s: wrenches in the contact frames (as the desired
-        ones), CoPs, torque ratios and the controller timings. Call after :meth:`log_retargeter`."""
+        ones), CoPs (the desired one from ``state``), torque ratios and the controller timings.
+        Call after :meth:`log_state`."""
         row, slots = self.row("measured", t), self._mslots
         for name, cfg in self.robot.effectors.items():
             w = measured_wrenches[name]
             row[slots[contact_force_path(name, "measured")]] = w[:3]
             if cfg.kind == "plane":
                 row[slots[contact_torque_path(name, "measured")]] = w[3:6]
-                row[slots[f"contacts/{name}/cop/desired"]] = center_of_pressure(retargeter.desired_wrench(name))
+                cop = state.contacts[name].cop_desired
+                row[slots[f"contacts/{name}/cop/desired"]] = np.nan if cop is None else vector(cop)
                 row[slots[f"contacts/{name}/cop/measured"]] = center_of_pressure(w)
         row[slots["joints/torque_ratio"]] = np.abs(joint_torques) / self.robot.effort_limit
         row[slots["timing/controller_ms"]] = controller_ms
         row[slots["timing/tick_ms"]] = tick_ms
 
-    def log_retargeter(self, t: float, retargeter, retargeting_ms: float | None = None,
-                       base_position: np.ndarray | None = None, q_display: np.ndarray | None = None) -> None:
-        """Buffer the retargeting's desired state at ``t`` s: contact wrenches (override applied),
+    def log_state(self, t: float, state: DesiredState, retargeting_ms: float | None = None,
+                  base_position: np.ndarray | None = None, q_display: np.ndarray | None = None) -> None:
+        """Buffer a state message's desired side at ``t`` s (:class:`server.messages.DesiredState`,
+        or the whole :class:`~server.messages.ControlState`): contact wrenches (override applied),
         contact enabled flags, effector targets and desired positions, base position, timing; and
         the 3D view when a frame is due."""
         row, slots = self.row("state", t), self._slots
         for name, cfg in self.robot.effectors.items():
-            w = retargeter.desired_wrench(name)
-            row[slots[contact_force_path(name)]] = w[:3]
+            c, e = state.contacts[name], state.effectors[name]
+            row[slots[contact_force_path(name)]] = vector(c.force_desired)
             if cfg.kind == "plane":
-                row[slots[contact_torque_path(name)]] = w[3:6]
-            row[slots[f"contacts/{name}/enabled"]] = 1.0 if retargeter.contacts[name].in_contact else 0.0
-            row[slots[effector_position_path(name, "target")]] = retargeter.target_pose(name).translation
-            row[slots[effector_position_path(name, "desired")]] = retargeter.effector_pose(name).translation
-        row[slots["robot/base/position"]] = retargeter.state.q[:3] if base_position is None else base_position
+                row[slots[contact_torque_path(name)]] = vector(c.torque_desired)
+            row[slots[f"contacts/{name}/enabled"]] = 1.0 if c.enabled else 0.0
+            row[slots[effector_position_path(name, "target")]] = vector(e.target)
+            row[slots[effector_position_path(name, "desired")]] = vector(e.desired)
+        q = vector(state.q_desired)
+        row[slots["robot/base/position"]] = q[:3] if base_position is None else base_position
         if retargeting_ms is not None:
             self.scalars("timing/retargeting_ms", t, retargeting_ms)
         if t >= self._next_frame - 1e-9:
             self._next_frame = t + self.frame_period
-            self._frame(t, retargeter, retargeter.state.q if q_display is None else q_display)
+            self._frame(t, state, q if q_display is None else q_display)
 
-    def _frame(self, t: float, retargeter, q: np.ndarray) -> None:
-        """The 3D view: the robot at ``q`` (the simulated one with physics), targets, desired forces."""
+    def _frame(self, t: float, state: DesiredState, q: np.ndarray) -> None:
+        """The 3D view: the robot at ``q`` (the simulated one with physics), targets, desired forces
+        (in the world: the contact's ``rotation``, the sole of the desired posture for a foot)."""
         if self._geoms is not None:
             model, data, gmodel, gdata = self._geoms
             pin.forwardKinematics(model, data, q)
             pin.updateGeometryPlacements(model, data, gmodel, gdata)
             for g, M in zip(gmodel.geometryObjects, gdata.oMg):
                 self._put(f"world/robot/{g.name}", "transform", t,
-                          np.concatenate([M.translation, matrix_to_quat_xyzw(M.rotation)]))
-        for name, cfg in self.robot.effectors.items():
-            self._put(f"world/effectors/{name}/target", "point", t, retargeter.target_pose(name).translation)
-            pose = retargeter.effector_pose(name)
-            R = pose.rotation if cfg.kind == "plane" else retargeter.contacts[name].rotation
-            f = R @ retargeter.desired_wrench(name)[:3] if retargeter.contacts[name].in_contact else np.zeros(3)
-            self._put(f"world/contacts/{name}/force", "arrow", t, np.concatenate([pose.translation, ARROW_SCALE * f]))
+                          np.concatenate([M.translation, matrix_to_xyzw(M.rotation)]))
+        for name in self.robot.effectors:
+            c, e = state.contacts[name], state.effectors[name]
+            self._put(f"world/effectors/{name}/target", "point", t, vector(e.target))
+            f = np.asarray(c.rotation, float) @ vector(c.force_desired) if c.enabled else np.zeros(3)
+            self._put(f"world/contacts/{name}/force", "arrow", t, np.concatenate([vector(e.desired), ARROW_SCALE * f]))
 
     # --- static content --------------------------------------------------------------------
     def _log_meshes(self) -> None:
@@ -338,7 +343,7 @@ class Recorder:
             R = rpy_to_matrix(obj.rpy)
             centre, half = np.asarray(obj.position, float), np.asarray(obj.size, float) / 2
         self.rec.log(f"world/env/{i}", rr.Boxes3D(half_sizes=[half], centers=[centre],
-                                                   quaternions=[matrix_to_quat_xyzw(R)], colors=[[150, 120, 90, 200]],
+                                                   quaternions=[matrix_to_xyzw(R)], colors=[[150, 120, 90, 200]],
                                                    fill_mode="solid", labels=[obj.type]), static=True)
 
 

@@ -23,6 +23,7 @@ from controller.dense_qp import SLOW_SOLVE_ITERATIONS
 from controller.errors import SensorError
 from controller.estimation import WrenchEstimator, check_measurements
 from controller.robot import place_on_floor
+from server.nodes.state import desired_state
 from server.pipeline import KinematicPlant, SimPlant
 from server.scenario import RobotInfo, Scenario, ScenarioError, check_scenario, load_scenario
 from server.session import ControlSession
@@ -118,7 +119,7 @@ class ScenarioRunner:
             self.recorder = Recorder(self.record_path, self.robot, scenario_yaml=self.scenario.to_yaml(),
                                      world=self.scenario.world, meshes=self.meshes,
                                      recording_name=self.scenario.name, measured=self.physics)
-            self.recorder.log_retargeter(0.0, self.retargeter)
+            self.recorder.log_state(0.0, desired_state(self.pipeline.control))
         wall0 = time.perf_counter()
         try:
             stop_at_fall = self.physics and self.scenario.stop_at_fall
@@ -160,14 +161,15 @@ class ScenarioRunner:
         else:
             self.base_height[k] = self.retargeter.state.q[2]
         if self.recorder is not None:
+            state = desired_state(self.pipeline.control)
             if truth is not None:
-                self.recorder.log_retargeter(self.time, self.retargeter, out.retargeting_ms,
-                                             base_position=truth.base_position, q_display=self.plant.sim.q_pinocchio())
+                self.recorder.log_state(self.time, state, out.retargeting_ms,
+                                        base_position=truth.base_position, q_display=self.plant.sim.q_pinocchio())
                 wrenches = {n: self.measured_log[k, control.slices[n]] for n in self.robot.effectors}
-                self.recorder.log_measured(self.time, self.retargeter, wrenches,
+                self.recorder.log_measured(self.time, state, wrenches,
                                            self.plant.measurement.joint_torques, out.controller_ms, out.tick_ms)
             else:
-                self.recorder.log_retargeter(self.time, self.retargeter, out.retargeting_ms)
+                self.recorder.log_state(self.time, state, out.retargeting_ms)
         if on_tick is not None:
             on_tick(self)
 

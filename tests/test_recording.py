@@ -10,6 +10,7 @@ import pytest
 from conftest import RERUN_ONCE, rerun_cli
 
 from server.nodes.harness import free_port
+from server.nodes.state import desired_state
 from server.recording import Recorder, RecordingReader, Serve, contact_force_path, default_blueprint
 from server.runner import ScenarioRunner
 
@@ -151,7 +152,7 @@ def test_a_served_recorder_streams_the_file_entities_to_a_grpc_client_and_serves
                    serve=Serve(grpc_port, web_port))
     assert rec.grpc_url == f"rerun+http://127.0.0.1:{grpc_port}/proxy"
     assert rec.viewer_url == f"http://127.0.0.1:{web_port}/?url=rerun%2Bhttp://127.0.0.1:{grpc_port}/proxy"
-    runner.run(duration=0.1, on_tick=lambda r: rec.log_retargeter(r.time, r.retargeter, 0.5))
+    runner.run(duration=0.1, on_tick=lambda r: rec.log_state(r.time, desired_state(r.pipeline.control), 0.5))
     rec.flush()
     final = runner.retargeter.desired_wrench("left_foot")[:3].copy()
     with urllib.request.urlopen(rec.viewer_url, timeout=10) as page:

@@ -1,7 +1,7 @@
 """The browser teleoperation UI (viser), a bridge to the bus: ``python -m web`` / ``seiko web``.
 
     python -m web [--host 127.0.0.1] [--port 8080] [--connect tcp/127.0.0.1:7448 | --zenoh-config F]
-                  [--prefix seiko] [--rate 25] [--wait 60]
+                  [--prefix seiko] [--rate 25] [--wait 120]
 
 It talks to the other nodes only through Zenoh (docs/protocol.md): at start it asks for the robot
 (``P/robot/info`` with its URDF text, ``P/robot/mesh`` for each mesh) and for what the control node
@@ -49,8 +49,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--listen", metavar="ENDPOINT", action="append", default=[],
                    help="be a peer listening on ENDPOINT instead of a client of the hub")
     p.add_argument("--prefix", default=DEFAULT_PREFIX, help="key prefix P (default seiko)")
-    p.add_argument("--wait", type=float, default=60.0,
-                   help="seconds to wait for the robot and control nodes' descriptions at start (default 60)")
+    p.add_argument("--wait", type=float, default=120.0,
+                   help="seconds to wait for the robot and control nodes' descriptions at start (default 120)")
     p.add_argument("--rate", type=float, default=float(os.environ.get("SEIKO_WEB_RATE", 25.0)),
                    help="3D scene updates per second (default 25, or env SEIKO_WEB_RATE)")
     p.add_argument("--quiet", action="store_true", help="no viser banner")

@@ -37,6 +37,7 @@ TOLERANCE = 1e-3          # rad or m: smaller posture changes are not sent to th
 DEFAULT_RGBA = (0.9, 0.9, 0.9, 1.0)     # pinocchio's default visual colour
 _VISUALS: dict[str, list] = {}
 _MESHES: dict[tuple[str, str, float], tuple[np.ndarray, np.ndarray] | None] = {}
+_BYTES: dict[tuple[str, str], bytes | None] = {}     # (robot, URI) → the file, fetched once
 MeshSource = Callable[[str], "bytes | None"]      # mesh URI → its file's bytes (``P/robot/mesh``), or None
 
 
@@ -123,10 +124,15 @@ def cluster_vertices(vertices: np.ndarray, faces: np.ndarray, cell: float) -> tu
 
 
 def _mesh(robot: str, uri: str, fetch: MeshSource, scale, cell: float) -> tuple[np.ndarray, np.ndarray] | None:
-    """The simplified mesh of ``uri`` (fetched once per robot, URI and cell); None if unavailable."""
+    """The simplified mesh of ``uri`` (the file fetched once per robot and URI, simplified once per
+    cell); None if unavailable (no answer: asked again next time; a file trimesh cannot read: not)."""
     key = (robot, uri, float(cell))
     if key not in _MESHES:
-        data = fetch(uri)
+        if _BYTES.get((robot, uri)) is None:
+            _BYTES[robot, uri] = fetch(uri)
+        data = _BYTES[robot, uri]
+        if data is None:
+            return None
         loaded = None
         if data:
             try:

@@ -25,12 +25,13 @@ from collections import deque
 from pathlib import Path
 
 import numpy as np
-import pinocchio as pin
 import zenoh
+from pydantic import ValidationError
 
 from server import rrd_files
 from server.bus import Bus, query_json, serve_queries
 from server.live import say
+from server.messages import ControlState, vector
 from server.nodes.commands import RECORDING_NAME
 from server.protocol import PROTOCOL, STATE_RATE_HZ, RecorderStatus, check_protocol, error_reply, ok_reply
 from server.recording import Recorder, Serve, contact_force_path
@@ -40,91 +41,47 @@ LIVE_FLUSH_S = 0.2        # s between flushes of the served live stream (the vie
 WARN_FIRST, WARN_EVERY = 10, 1000   # dropped messages: the first ones reported on stderr, then one in 1000
 
 
-class _Contact:
-    def __init__(self, enabled: bool, rotation):
-        self.in_contact = enabled
-        self.rotation = np.asarray(rotation, float)
-
-
-class _State:
-    def __init__(self, q):
-        self.q = np.asarray(q, float)
-
-
 class BadMessage(ValueError):
     """A bus message the recorder cannot log (its reason names the key)."""
 
 
-def _array(obj: dict, key: str, shape: tuple | None = None, finite: bool = False) -> np.ndarray:
-    """``obj[key]`` as a float array of ``shape`` (default: a vector); a null entry (how the protocol
-    sends a non-finite number) becomes NaN, unless ``finite``. :class:`BadMessage` naming ``key``."""
-    if key not in obj:
-        raise BadMessage(f"{key}: missing")
+def _finite(v, key: str, size: int, unit: bool = False) -> None:
+    x = vector(v)
+    if x.shape != (size,) or not np.all(np.isfinite(x)):
+        raise BadMessage(f"{key}: expected {size} finite numbers, got {v!r}"[:200])
+    if unit and np.linalg.norm(x) < 1e-6:
+        raise BadMessage(f"{key}: zero length")
+
+
+def parse_state(msg, robot=None) -> ControlState:
+    """A ``P/control/state`` message parsed with :class:`server.messages.ControlState`, and checked
+    where the recording needs more than the model's types: every effector of ``robot`` present,
+    its quaternions finite and non-zero, its wrench of its kind's size, ``q_desired`` of length nq
+    (a null inside a vector is NaN, the protocol's non-finite). :class:`BadMessage` names the key."""
+    if not isinstance(msg, dict):
+        raise BadMessage(f"a state message is a JSON object, got {type(msg).__name__}")
     try:
-        v = np.asarray(obj[key], dtype=float)
-    except (TypeError, ValueError):
-        v = None
-    if v is None or (v.shape != shape if shape is not None else v.ndim != 1) \
-            or (finite and not np.all(np.isfinite(v))):
-        want = f"shape {shape}" if shape is not None else "a list"
-        raise BadMessage(f"{key}: expected {want} of {'finite ' if finite else ''}numbers, got {obj[key]!r}"[:200])
-    return v
-
-
-class StateView:
-    """The part of the Retargeter's interface that ``Recorder.log_retargeter`` reads, from one state message.
-
-    Everything is decoded here, so that a malformed message (a missing key, a null, non-finite or
-    zero-length quaternion, a vector of the wrong size) raises :class:`BadMessage` naming the key
-    before anything is logged. A null number inside a vector is NaN (the protocol's non-finite)."""
-
-    def __init__(self, msg: dict, robot=None):
-        if not isinstance(msg, dict):
-            raise BadMessage(f"a state message is a JSON object, got {type(msg).__name__}")
-        try:
-            contacts, effectors = msg["contacts"], msg["effectors"]
-            self.contacts, self._wrench = {}, {}
-            where = "contacts"
-            for n, c in contacts.items():
-                where = f"contacts.{n}"
-                self.contacts[n] = _Contact(bool(c["enabled"]), _array(c, "rotation", (3, 3)))
-                torque = _array(c, "torque_desired", (3,)) if c.get("torque_desired") is not None else np.zeros(0)
-                self._wrench[n] = np.concatenate([_array(c, "force_desired", (3,)), torque])
-            self._poses = {}
-            for n, e in effectors.items():
-                where = f"effectors.{n}"
-                for which in ("target", "desired"):
-                    self._poses[(n, which)] = self._decode_pose(e, which)
-            where = ""
-            self.state = _State(_array(msg, "q_desired", None if robot is None else (robot.model.nq,)))
-            for n, e in ({} if robot is None else robot.effectors).items():       # what log_retargeter reads
-                if n not in self.contacts or (n, "target") not in self._poses:
-                    raise BadMessage(f"contacts.{n} or effectors.{n}: missing")
-                if self._wrench[n].size != e.size:
-                    raise BadMessage(f"contacts.{n}: {e.kind} contact without a desired "
-                                     f"{'torque' if e.kind == 'plane' else 'force'}")
-        except BadMessage as exc:
-            raise BadMessage(f"{where}.{exc}" if where else str(exc)) from None
-        except (KeyError, TypeError, AttributeError, ValueError) as exc:
-            raise BadMessage(f"{where or 'message'}: {type(exc).__name__}: {exc}") from None
-
-    @staticmethod
-    def _decode_pose(e: dict, which: str) -> pin.SE3:
-        x, y, z, w = _array(e, f"{which}_quaternion", (4,), finite=True)
-        norm = float(np.sqrt(x * x + y * y + z * z + w * w))
-        if norm < 1e-6:
-            raise BadMessage(f"{which}_quaternion: zero length")
-        return pin.SE3(pin.Quaternion(w / norm, x / norm, y / norm, z / norm).toRotationMatrix(),
-                       _array(e, which, (3,)))
-
-    def desired_wrench(self, name: str) -> np.ndarray:
-        return self._wrench[name]
-
-    def target_pose(self, name: str) -> pin.SE3:
-        return self._poses[(name, "target")]
-
-    def effector_pose(self, name: str) -> pin.SE3:
-        return self._poses[(name, "desired")]
+        state = ControlState.model_validate(msg)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        raise BadMessage(f"{'.'.join(map(str, err['loc'])) or 'message'}: {err['msg']}"[:300]) from None
+    for n, e in ({} if robot is None else robot.effectors).items():
+        c, eff = state.contacts.get(n), state.effectors.get(n)
+        if c is None or eff is None:
+            raise BadMessage(f"contacts.{n} or effectors.{n}: missing")
+        for which in ("target", "desired"):
+            _finite(getattr(eff, f"{which}_quaternion"), f"effectors.{n}.{which}_quaternion", 4, unit=True)
+            if len(getattr(eff, which)) != 3:
+                raise BadMessage(f"effectors.{n}.{which}: expected 3 numbers")
+        if len(c.force_desired) != 3 or (e.kind == "plane") != (c.torque_desired is not None) \
+                or (c.torque_desired is not None and len(c.torque_desired) != 3):
+            raise BadMessage(f"contacts.{n}: a {e.kind} contact needs a desired force"
+                             f"{' and torque' if e.kind == 'plane' else ''} of 3 numbers")
+        if np.asarray(c.rotation, dtype=object).shape != (3, 3):
+            raise BadMessage(f"contacts.{n}.rotation: expected 3×3 numbers")
+    if robot is not None and len(state.q_desired) != robot.model.nq:
+        raise BadMessage(f"q_desired: expected {robot.model.nq} numbers, got {len(state.q_desired)}")
+    return state
 
 
 class LiveRecorder:
@@ -149,12 +106,13 @@ class LiveRecorder:
             return
         if isinstance(msg["time"], bool) or not isinstance(msg["time"], int | float) or not np.isfinite(msg["time"]):
             raise BadMessage(f"time: a finite number of seconds or null is required, got {msg['time']!r}")
-        view = StateView(msg, self.recorder.robot)
-        solver = msg.get("solver") or {}
-        if not isinstance(solver, dict):
-            raise BadMessage(f"solver: a JSON object or null is required, got {type(solver).__name__}")
-        measured = {n: _array(c, "force_measured", (3,)) for n, c in msg["contacts"].items()
-                    if c.get("force_measured") is not None}
+        state = parse_state(msg, self.recorder.robot)
+        measured = {}
+        for n, c in state.contacts.items():
+            if c.force_measured is not None:
+                if len(c.force_measured) != 3:
+                    raise BadMessage(f"contacts.{n}.force_measured: expected 3 numbers")
+                measured[n] = vector(c.force_measured)
         if msg.get("epoch") != self.epoch:
             if self.epoch is not None and not self.across_resets:
                 return                                # a reset: this recording is over
@@ -165,11 +123,11 @@ class LiveRecorder:
         if t <= self._last_t:
             return
         self._last_t = t
-        self.recorder.log_retargeter(t, view, solver.get("retargeting_ms"))
+        self.recorder.log_state(t, state, state.solver.retargeting_ms)
         for name, force in measured.items():
             self.recorder.scalars(contact_force_path(name, "measured"), t, force)
-        if solver.get("tick_ms") is not None:
-            self.recorder.scalars("timing/tick_ms", t, solver["tick_ms"])
+        if state.solver.tick_ms is not None:
+            self.recorder.scalars("timing/tick_ms", t, state.solver.tick_ms)
         self.samples += 1
 
     def log_truth(self, msg: dict) -> None:

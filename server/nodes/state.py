@@ -16,6 +16,7 @@ import numpy as np
 
 from controller.contacts import center_of_pressure
 from controller.geometry import matrix_to_quat_xyzw
+from server.messages import DesiredState
 from server.protocol import PROTOCOL
 
 STATS_WINDOW = 30000        # ticks kept for the timing statistics (60 s at 500 Hz)
@@ -91,6 +92,13 @@ def message(snap: dict, **extra) -> dict:
     if "solver" in extra:
         out["solver"] = extra["solver"]
     return out
+
+
+def desired_state(pipeline) -> DesiredState:
+    """The desired side of the state message of a :class:`controller.pipeline.ControlPipeline`, typed
+    (what the lockstep runner records, as the recorder node does from ``P/control/state``)."""
+    msg = message(snapshot(pipeline, None, None, None, None))
+    return DesiredState.model_validate({k: msg[k] for k in DesiredState.model_fields})
 
 
 class RollingWindow:
