@@ -47,17 +47,10 @@ def frame_from_normal(normal: np.ndarray) -> np.ndarray:
 
 
 def quat_xyzw_to_matrix(q: np.ndarray) -> np.ndarray:
-    """Rotation matrix of a quaternion ``[x, y, z, w]`` (normalised first)."""
+    """Rotation matrix of a quaternion ``[x, y, z, w]`` (normalised first): the library's one
+    conversion, for the ``orientation`` its API takes (:meth:`Retargeter.move`). Everything outside
+    the library converts with :mod:`server.rotations` (the controller imports nothing of the runtime)."""
     q = np.asarray(q, float)
     return pin.Quaternion(q[3], q[0], q[1], q[2]).normalized().toRotationMatrix()
 
 
-def matrix_to_quat_xyzw(R: np.ndarray) -> np.ndarray:
-    """Quaternion ``[x, y, z, w]`` of a rotation matrix, with ``w ≥ 0``."""
-    q = pin.Quaternion(R).coeffs().copy()  # Eigen coeffs are x, y, z, w
-    return q if q[3] >= 0 else -q
-
-
-def rpy_to_matrix(rpy: np.ndarray) -> np.ndarray:
-    """Rotation ``Rz(yaw) Ry(pitch) Rx(roll)`` of roll-pitch-yaw angles (rad)."""
-    return pin.rpy.rpyToMatrix(np.asarray(rpy, float))

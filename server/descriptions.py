@@ -14,8 +14,6 @@ from __future__ import annotations
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
-import numpy as np
-
 from server.messages import (
     ControlInfo,
     EffectorInfo,
@@ -27,7 +25,7 @@ from server.messages import (
     WorldShape,
 )
 from server.protocol import PROTOCOL, error_reply
-from server.rotations import matrix_to_xyzw, rpy_to_matrix
+from server.rotations import matrix_to_xyzw
 
 
 def effector_infos(robot) -> list[EffectorInfo]:
@@ -83,17 +81,13 @@ def mesh_reply(files: dict[str, Path], request) -> bytes | dict:
 
 
 def world_shapes(objects) -> list[WorldShape]:
-    """Each world object (``sim.spec.Wall`` / ``Box`` or its dict) as a box: full edge lengths,
-    centre and orientation in the world."""
-    from sim.world import parse_world, wall_frame
+    """Each world object (``sim.spec.Wall`` / ``Box`` or its dict) as the box the simulator builds
+    for it (:func:`sim.world.object_box`): full edge lengths, centre and orientation in the world."""
+    from sim.world import object_box, parse_world
 
     out = []
     for obj in parse_world(objects):
-        if obj.type == "wall":
-            R, centre = wall_frame(obj)
-            size = (obj.size[0], obj.size[1], obj.thickness)
-        else:
-            R, centre, size = rpy_to_matrix(obj.rpy), np.asarray(obj.position, float), obj.size
+        size, R, centre = object_box(obj)
         out.append(WorldShape(type=obj.type, size=tuple(map(float, size)), position=tuple(map(float, centre)),
                               quaternion=tuple(map(float, matrix_to_xyzw(R)))))
     return out

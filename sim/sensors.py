@@ -25,15 +25,8 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from server.rotations import wxyz_to_xyzw  # the MuJoCo border's reordering (NumPy only)
 from sim.model import SimModel
-
-
-def wxyz_to_xyzw(q: np.ndarray) -> np.ndarray:
-    return np.array([q[1], q[2], q[3], q[0]])
-
-
-def xyzw_to_wxyz(q: np.ndarray) -> np.ndarray:
-    return np.array([q[3], q[0], q[1], q[2]])
 
 
 @dataclass
@@ -134,6 +127,6 @@ class SensorReader:
             joint_velocities=sd[self._vel].copy(),
             joint_torques=d.actuator_force[self._act].copy(),
             wrenches={name: w[sl] for name, sl in self._spans},
-            imu_quaternion=np.array([q[1], q[2], q[3], q[0]]),
+            imu_quaternion=wxyz_to_xyzw(q),
             imu_angular_velocity=sd[self._gyro].copy(),
         )

@@ -60,6 +60,16 @@ def wall_frame(wall: Wall) -> tuple[np.ndarray, np.ndarray]:
     return R, centre
 
 
+def object_box(obj: Wall | Box) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The box of a world object: full edge lengths (m), rotation (box axes in the world) and
+    centre (m, world). A wall's box lies behind its face (:func:`wall_frame`). The MuJoCo world
+    and the ``P/robot/world`` shapes both take their geometry from here."""
+    if isinstance(obj, Wall):
+        R, centre = wall_frame(obj)
+        return np.array([obj.size[0], obj.size[1], obj.thickness], float), R, centre
+    return np.asarray(obj.size, float), pin.rpy.rpyToMatrix(*obj.rpy), np.asarray(obj.position, float)
+
+
 def _env_geom(spec: mujoco.MjSpec, name: str, opts: SimOptions, friction: float, conaffinity: int):
     g = spec.worldbody.add_geom()
     g.name = name
@@ -86,13 +96,8 @@ def add_environment(spec: mujoco.MjSpec, world: Iterable, opts: SimOptions) -> l
         g = _env_geom(spec, name, opts, obj.friction, CONTACT_BIT)
         g.type = mujoco.mjtGeom.mjGEOM_BOX
         g.rgba = [0.6, 0.5, 0.4, 1.0]
-        if isinstance(obj, Wall):
-            R, centre = wall_frame(obj)
-            g.size = [0.5 * obj.size[0], 0.5 * obj.size[1], 0.5 * obj.thickness]
-        else:
-            R = pin.rpy.rpyToMatrix(*obj.rpy)   # R = Rz(yaw) Ry(pitch) Rx(roll)
-            centre = np.asarray(obj.position, float)
-            g.size = [0.5 * s for s in obj.size]
+        size, R, centre = object_box(obj)
+        g.size = 0.5 * size
         g.pos = centre
         g.quat = mat_to_mjquat(R)
         names.append(name)

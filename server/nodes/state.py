@@ -15,9 +15,9 @@ from collections import deque
 import numpy as np
 
 from controller.contacts import center_of_pressure
-from controller.geometry import matrix_to_quat_xyzw
 from server.messages import DesiredState
 from server.protocol import PROTOCOL
+from server.rotations import matrix_to_xyzw
 
 STATS_WINDOW = 30000        # ticks kept for the timing statistics (60 s at 500 Hz)
 SATURATION_M = 0.01         # target–desired distance above which an effector is reported saturated
@@ -79,8 +79,8 @@ def message(snap: dict, **extra) -> dict:
     for name, e in snap["effectors"].items():
         t, p = e["target"].tolist(), e["desired"].tolist()
         gap = math.dist(t, p)
-        effectors[name] = {"target": t, "target_quaternion": matrix_to_quat_xyzw(e["target_R"]).tolist(),
-                           "desired": p, "desired_quaternion": matrix_to_quat_xyzw(e["desired_R"]).tolist(),
+        effectors[name] = {"target": t, "target_quaternion": matrix_to_xyzw(e["target_R"]).tolist(),
+                           "desired": p, "desired_quaternion": matrix_to_xyzw(e["desired_R"]).tolist(),
                            "tracking_error": gap, "saturated": gap > SATURATION_M}
     torques = snap["torques"]
     out = {"protocol": PROTOCOL, "mode": snap["mode"], **{k: v for k, v in extra.items() if k != "solver"},
