@@ -30,8 +30,7 @@ from server.rotations import matrix_to_xyzw
 
 def effector_infos(robot) -> list[EffectorInfo]:
     """The effectors of a loaded robot (or of a parsed robot config), in config order."""
-    return [EffectorInfo(name=n, kind=e.kind, size=e.size, support=e.support,
-                         normal_force=(e.normal_force_min, e.normal_force_max)) for n, e in robot.effectors.items()]
+    return [EffectorInfo.of(e) for e in robot.effectors.values()]
 
 
 def mesh_files(robot) -> dict[str, Path]:

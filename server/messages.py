@@ -84,6 +84,12 @@ class EffectorInfo(Message):
     support: bool
     normal_force: tuple[float, float]            # N, [min once loaded, max]
 
+    @classmethod
+    def of(cls, effector) -> EffectorInfo:
+        """From a robot config's effector (``controller.robot_config.EffectorConfig``)."""
+        return cls(name=effector.name, kind=effector.kind, size=effector.size,
+                   support=effector.support, normal_force=(effector.normal_force_min, effector.normal_force_max))
+
 
 class FramePlacement(Message):
     """A frame fixed on a joint of the model built from ``RobotModelDescription.urdf``."""

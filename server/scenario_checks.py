@@ -15,6 +15,7 @@ import numpy as np
 
 from controller.robot import RobotConfigError, load_robot
 from controller.robot_config import read_config, shipped
+from server.messages import EffectorInfo
 
 if TYPE_CHECKING:
     from server.scenario import Scenario
@@ -30,13 +31,6 @@ class ScenarioError(ValueError):
 
 
 # --- robot facts the checks need (read from the robot config, no model loading) -----------------
-@dataclass(frozen=True)
-class EffectorInfo:
-    kind: str                          # "plane" | "point"
-    support: bool
-    normal_force: tuple[float, float]  # N, [min once loaded, max]
-
-
 @dataclass(frozen=True)
 class RobotInfo:
     """What validation needs from a robot config: effectors, the command speed limits (``max_speed``
@@ -60,16 +54,14 @@ class RobotInfo:
             raise ScenarioError([("robot", f"unknown robot {name!r} (shipped: {', '.join(shipped())})")]) from None
         except RobotConfigError as exc:
             raise ScenarioError([("robot", f"robot config {name!r}: {exc}")]) from None
-        effs = {n: EffectorInfo(e.kind, e.support, (e.normal_force_min, e.normal_force_max))
-                for n, e in cfg.effectors.items()}
+        effs = {n: EffectorInfo.of(e) for n, e in cfg.effectors.items()}
         vmax = cfg.commands.max_velocity
         return cls(cfg.name, effs, float(vmax[0]), float(vmax[1]), config=cfg.path)
 
     @classmethod
     def from_robot(cls, robot) -> RobotInfo:
         """From a loaded :class:`controller.robot.Robot`."""
-        effs = {n: EffectorInfo(e.kind, e.support, (e.normal_force_min, e.normal_force_max))
-                for n, e in robot.effectors.items()}
+        effs = {n: EffectorInfo.of(e) for n, e in robot.effectors.items()}
         return cls(robot.name, effs, float(robot.commands.max_velocity[0]), float(robot.commands.max_velocity[1]),
                    joints=_joint_limits(robot))
 

@@ -4,7 +4,7 @@ Public API: :class:`Simulation` (commands in, sensor readings out), :func:`build
 MjModel for inspection), the scenario input types of :mod:`sim.spec`, and the output dataclasses.
 """
 
-from sim.model import EffectorInfo, SimModel, build_model
+from sim.model import SimEffector, SimModel, build_model
 from sim.options import SimOptions
 from sim.sensors import GroundTruth, SensorReadings
 from sim.simulation import Simulation
@@ -12,6 +12,6 @@ from sim.spec import Box, Disturbance, ModelError, Payload, Wall, WorldObject
 from sim.world import parse_world
 
 __all__ = [
-    "Box", "Disturbance", "EffectorInfo", "GroundTruth", "ModelError", "Payload", "SensorReadings",
+    "Box", "Disturbance", "SimEffector", "GroundTruth", "ModelError", "Payload", "SensorReadings",
     "SimModel", "SimOptions", "Simulation", "Wall", "WorldObject", "build_model", "parse_world",
 ]

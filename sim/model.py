@@ -44,7 +44,7 @@ IMU_SITE = "imu"
 
 
 @dataclass
-class EffectorInfo:
+class SimEffector:
     """Where an effector lives in the MuJoCo model."""
 
     name: str
@@ -65,7 +65,7 @@ class SimModel:
     model: mujoco.MjModel
     options: SimOptions
     joint_names: list[str]                 # Pinocchio order
-    effectors: dict[str, EffectorInfo]
+    effectors: dict[str, SimEffector]
     #: every accepted body name -> (MuJoCo body id, link origin in that body's frame)
     links: dict[str, tuple[int, np.ndarray]]
     base_body: int
@@ -161,9 +161,9 @@ def _contact_geom(g: mujoco.MjsGeom, opts: SimOptions) -> None:
     g.rgba = [0.9, 0.3, 0.2, 1.0]
 
 
-def _add_effectors(spec: mujoco.MjSpec, robot, opts: SimOptions, payload) -> dict[str, EffectorInfo]:
+def _add_effectors(spec: mujoco.MjSpec, robot, opts: SimOptions, payload) -> dict[str, SimEffector]:
     model = robot.model
-    out: dict[str, EffectorInfo] = {}
+    out: dict[str, SimEffector] = {}
     for e in robot.effectors.values():
         jid, X = _placement(model, e.frame)
         body = _joint_body(spec, model, jid)
@@ -186,7 +186,7 @@ def _add_effectors(spec: mujoco.MjSpec, robot, opts: SimOptions, payload) -> dic
             for kind, suffix in ((SENS.mjSENS_FORCE, "force"), (SENS.mjSENS_TORQUE, "torque")):
                 s = spec.add_sensor()
                 s.name, s.type, s.objtype, s.objname = f"{e.name}_{suffix}", kind, OBJ.mjOBJ_SITE, site.name
-            out[e.name] = EffectorInfo(e.name, e.kind, e.frame, body.name, g.name, site.name,
+            out[e.name] = SimEffector(e.name, e.kind, e.frame, body.name, g.name, site.name,
                                        frame_from_site=X.inverse() * Xs)
         else:
             cb = body.add_body()
@@ -201,7 +201,7 @@ def _add_effectors(spec: mujoco.MjSpec, robot, opts: SimOptions, payload) -> dic
             site.name = f"{e.name}_contact"
             s = spec.add_sensor()
             s.name, s.type, s.objtype, s.objname = f"{e.name}_force", SENS.mjSENS_FORCE, OBJ.mjOBJ_SITE, site.name
-            out[e.name] = EffectorInfo(e.name, e.kind, e.frame, cb.name, g.name, site.name)
+            out[e.name] = SimEffector(e.name, e.kind, e.frame, cb.name, g.name, site.name)
         if payload is not None and payload.effector == e.name:
             pb = body.add_body()
             pb.name = f"payload_{e.name}"
