@@ -218,7 +218,11 @@ def main(argv=None) -> int:
         print(f"web: refusing --host {args.host}: {web_refusal(args.port)}", file=sys.stderr, flush=True)
         return 2
     logging.basicConfig(level=logging.INFO, format="web: %(levelname)s %(message)s")
-    app = WebApp(args)
+    try:
+        app = WebApp(args)
+    except (TimeoutError, ValueError) as exc:     # no robot/control node, or a description it cannot use
+        print(f"web: {exc}", file=sys.stderr, flush=True)
+        return 1
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGTERM, signal.SIGINT):
             signal.signal(sig, lambda *_: app.stop.set())
