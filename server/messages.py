@@ -15,9 +15,15 @@ from __future__ import annotations
 
 from typing import Any, Literal
 
+import numpy as np
 from pydantic import BaseModel, ConfigDict
 
 Vector = list[float | None]          # a non-finite number travels as null
+
+
+def vector(v: Vector | None) -> np.ndarray:
+    """A message vector as a float array, null entries (non-finite numbers) as NaN."""
+    return np.array([np.nan if x is None else x for x in (v or ())], float)
 
 
 class Message(BaseModel):
@@ -67,13 +73,43 @@ class RecorderStatus(Message):
     started: float | None = None
 
 
-# --- P/robot/info and P/robot/world -------------------------------------------------------------
-class EffectorDescription(Message):
+# --- P/robot/info, P/robot/world and P/control/info -----------------------------------------------
+class EffectorInfo(Message):
+    """One effector of the robot: the one description every layer uses (the robot node's
+    ``P/robot/info``, the scenario and command rules of :mod:`server.scenario_checks`, the UI)."""
+
     name: str
     kind: Literal["plane", "point"]
     size: int                                    # wrench values: 6 (plane) or 3 (point)
     support: bool
     normal_force: tuple[float, float]            # N, [min once loaded, max]
+
+    @classmethod
+    def of(cls, effector) -> EffectorInfo:
+        """From a robot config's effector (``controller.robot_config.EffectorConfig``)."""
+        return cls(name=effector.name, kind=effector.kind, size=effector.size,
+                   support=effector.support, normal_force=(effector.normal_force_min, effector.normal_force_max))
+
+
+class FramePlacement(Message):
+    """A frame fixed on a joint of the model built from ``RobotModelDescription.urdf``."""
+
+    joint: str                                   # the parent joint's name (Pinocchio)
+    position: tuple[float, float, float]         # m, in the joint frame
+    quaternion: tuple[float, float, float, float]  # xyzw, in the joint frame
+
+
+class RobotModelDescription(Message):
+    """What a front end needs to draw and pose the robot without the project's model code: the URDF
+    text (Pinocchio builds the same joint order from it with a free-flyer base), its mesh URIs as
+    written (their bytes are served by ``P/robot/mesh``), the effector frames (some are extra frames
+    of the robot config, not in the URDF) and the default posture."""
+
+    urdf: str                                    # URDF XML
+    base: Literal["free_flyer"]
+    meshes: list[str]                            # mesh URIs of the URDF's <visual> elements
+    frames: dict[str, FramePlacement]            # effector name → its contact frame
+    q_default: list[float]                       # nq, Pinocchio layout, soles on z = 0
 
 
 class FrameHeader(Message):
@@ -99,16 +135,38 @@ class RobotDescription(Message):
     protocol: int
     robot: str
     joint_names: list[str]
-    effectors: list[EffectorDescription]
+    effectors: list[EffectorInfo]
     sensor_layout: SensorLayoutDescription
     control_dt: float                            # s
     epoch: int
     scenario: str | None
+    model: RobotModelDescription
+
+
+class WorldShape(Message):
+    """A world object as the box the simulator builds for it (a wall is a box behind its face)."""
+
+    type: Literal["wall", "box"]
+    size: tuple[float, float, float]             # m, full edge lengths along the box's own axes
+    position: tuple[float, float, float]         # m, world, centre
+    quaternion: tuple[float, float, float, float]  # xyzw, world
 
 
 class WorldMessage(Message):
     protocol: int
     world: list[dict[str, Any]]                  # docs/scenarios.md ``world:`` entries
+    shapes: list[WorldShape]                     # the same objects, in the same order, as boxes
+
+
+class ControlInfo(Message):
+    """``P/control/info``: what the control node accepts (the UI's menus and input bounds)."""
+
+    protocol: int
+    robot: str
+    modes: list[str]                             # controller modes of the ``controller`` command
+    scenarios: list[str]                         # scenario names the ``reset`` command accepts
+    max_speed: float                             # m/s, the ``move`` command's bound
+    max_angular_speed: float                     # rad/s
 
 
 # --- P/control/state ----------------------------------------------------------------------------
@@ -154,7 +212,16 @@ class SolverMessage(Message):
     init_failures: int
 
 
-class ControlState(Message):
+class DesiredState(Message):
+    """The retargeted (desired) state of the control state: what a recording logs
+    (:meth:`server.recording.Recorder.log_state`), from the live message or the lockstep runner's tick."""
+
+    contacts: dict[str, ContactMessage]
+    effectors: dict[str, EffectorMessage]
+    q_desired: Vector                            # nq, Pinocchio layout
+
+
+class ControlState(DesiredState):
     protocol: int
     mode: str
     time: float | None                           # s, robot time of the last sensor frame
@@ -166,9 +233,6 @@ class ControlState(Message):
     fell: bool
     robot_state: str | None
     recording: RecorderStatus | None
-    contacts: dict[str, ContactMessage]
-    effectors: dict[str, EffectorMessage]
-    q_desired: Vector                            # nq, Pinocchio layout
     joint_command: Vector                        # n, rad
     joints_measured: Vector | None
     imu_quaternion: Vector | None
@@ -177,4 +241,5 @@ class ControlState(Message):
 
 
 MESSAGES = {"P/control/state": ControlState, "P/control/events": ControlEvent, "P/recorder/status": RecorderStatus,
-            "P/robot/info": RobotDescription, "P/robot/world": WorldMessage, "replies": Reply}
+            "P/robot/info": RobotDescription, "P/robot/world": WorldMessage, "P/control/info": ControlInfo,
+            "replies": Reply}
