@@ -19,9 +19,19 @@ def norm(x: np.ndarray) -> float:
 
 
 def clamp_norm(v: np.ndarray, radius: float) -> np.ndarray:
-    """``v`` scaled down so that its norm is at most ``radius``."""
+    """``v`` scaled down so that its norm is at most ``radius``. A ``v`` whose squared norm
+    overflows (components above ~1e154) or with infinite components keeps its direction (the
+    infinite components' signs); a NaN stays NaN."""
     n = norm(v)
-    return v if n <= radius or n == 0.0 else v * (radius / n)
+    if n <= radius or n == 0.0:
+        return v
+    if not math.isfinite(n):
+        big = np.abs(v).max()
+        if math.isnan(big):
+            return v * math.nan
+        u = np.where(np.isinf(v), np.sign(v), 0.0) if math.isinf(big) else v / big
+        return u * (radius / norm(u))
+    return v * (radius / n)
 
 
 def rotation_error(R_target: np.ndarray, R: np.ndarray) -> np.ndarray:

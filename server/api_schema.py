@@ -107,12 +107,16 @@ def live_modes(model: type[BaseModel]) -> type[BaseModel]:
 # a vector's norm): a schema-valid request may be refused with 422 naming one of these fields, and only
 # these (tests/test_api_contract.py holds the API to it).
 ROBOT_RULES = {
-    "contact.normal": "a point contact's normal must have a non-zero length",
+    "contact.normal": "a point contact's normal: a unit vector (norm 1 ± 0.001)",
     "push.normal_force": "within the effector's normal-force bounds (robot config, N)",
     "velocity.linear": "the norm within the effector's linear speed limit (m/s)",
     "velocity.angular": "the norm within the effector's angular speed limit (rad/s)",
-    "move.orientation": "a quaternion of non-zero length",
-    "move.position": "a goal the effector can reach",
+    "move.orientation": "a unit quaternion [x, y, z, w] (norm 1 ± 0.001)",
+    "move.position": "a goal within the effector's workspace (server/command_bounds.py)",
+    "move.delta": "at most the effector's workspace diameter (m)",
+    "disturbance.force": "the norm at most the robot's weight (N)",
+    "disturbance.torque": "the norm at most the robot's weight × base height (N·m)",
+    "disturbance.duration": "at most 60 s",
     "disturbance.body": "a link of the robot (URDF name or alias)",
     "reset.scenario": "a shipped scenario",
 }

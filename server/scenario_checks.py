@@ -15,6 +15,7 @@ import numpy as np
 
 from controller.robot import RobotConfigError, load_robot
 from controller.robot_config import read_config, shipped
+from server.command_bounds import CommandBounds, check_bounds
 
 if TYPE_CHECKING:
     from server.scenario import Scenario
@@ -49,6 +50,7 @@ class RobotInfo:
     max_angular_speed: float
     config: Path | None = field(default=None, compare=False, repr=False)      # the TOML the joints load from
     joints: dict[str, tuple[float, float]] | None = field(default=None, compare=False, repr=False)
+    limits: CommandBounds | None = field(default=None, compare=False, repr=False)   # see :attr:`bounds`
 
     @classmethod
     def from_config(cls, name: str) -> RobotInfo:
@@ -71,7 +73,22 @@ class RobotInfo:
         effs = {n: EffectorInfo(e.kind, e.support, (e.normal_force_min, e.normal_force_max))
                 for n, e in robot.effectors.items()}
         return cls(robot.name, effs, float(robot.commands.max_velocity[0]), float(robot.commands.max_velocity[1]),
-                   joints=_joint_limits(robot))
+                   joints=_joint_limits(robot), limits=CommandBounds.from_robot(robot))
+
+    @cached_property
+    def bounds(self) -> CommandBounds:
+        """The command value bounds from the robot's numbers (:mod:`server.command_bounds`; loads the
+        robot model on first use when built from a config). Raises :class:`ScenarioError` on
+        ``robot`` if the model cannot be loaded."""
+        if self.limits is not None:
+            return self.limits
+        if self.config is None:
+            raise ScenarioError([("robot", f"no command bounds known for robot {self.name!r}")])
+        path = self.config.resolve()
+        try:
+            return _config_robot(str(path), path.stat().st_mtime_ns)[1]
+        except (RobotConfigError, OSError, KeyError) as exc:
+            raise ScenarioError([("robot", f"cannot load the robot model of {str(self.config)!r}: {exc}")]) from None
 
     @cached_property
     def joint_limits(self) -> dict[str, tuple[float, float]]:
@@ -84,7 +101,7 @@ class RobotInfo:
             raise ScenarioError([("robot", f"no joint limits known for robot {self.name!r}")])
         path = self.config.resolve()
         try:
-            return dict(_config_joint_limits(str(path), path.stat().st_mtime_ns))   # a copy of the cached one
+            return dict(_config_robot(str(path), path.stat().st_mtime_ns)[0])   # a copy of the cached one
         except (RobotConfigError, OSError, KeyError) as exc:
             raise ScenarioError([("robot", f"cannot load the robot model of {str(self.config)!r}: {exc}")]) from None
 
@@ -95,8 +112,9 @@ def _joint_limits(robot) -> dict[str, tuple[float, float]]:
 
 
 @lru_cache(maxsize=8)
-def _config_joint_limits(path: str, mtime_ns: int) -> dict[str, tuple[float, float]]:
-    return _joint_limits(load_robot(path))
+def _config_robot(path: str, mtime_ns: int) -> tuple[dict[str, tuple[float, float]], CommandBounds]:
+    robot = load_robot(path)
+    return _joint_limits(robot), CommandBounds.from_robot(robot)
 
 
 
@@ -127,6 +145,9 @@ def check_scenario(scn: Scenario, info: RobotInfo) -> list[tuple[str, str]]:
                 errors.append((f"initial.normals.{name}", f"{name} is a plane contact: its normal is its frame z"))
             elif name not in init.contacts:
                 errors.append((f"initial.normals.{name}", f"{name} is not in initial.contacts"))
+            else:
+                errors += [(f"initial.normals.{name}", m) for _, m, _ in
+                           check_bounds("contact", _Normal(init.normals[name]), None, {})]
     if init.joints:
         try:
             limits = info.joint_limits
@@ -199,4 +220,17 @@ def check_action(kind: str, a, info: RobotInfo, enabled: set[str], when: str = "
         for name in a:
             if effector(name, f"override_force.{name}") and name not in enabled:
                 errors.append((f"override_force.{name}", f"{name} is not in contact{when}", True))
+    if kind in ("move", "contact", "override_force", "disturbance"):
+        try:
+            bounds = info.bounds
+        except ScenarioError as exc:
+            return errors + [(f, m, False) for f, m in exc.errors]
+        errors += check_bounds(kind, a, bounds, {n: e.normal_force for n, e in effs.items()})
     return errors
+
+
+@dataclass(frozen=True)
+class _Normal:
+    """An initial contact normal as the ``contact`` action the bound checks read."""
+
+    normal: tuple[float, float, float]

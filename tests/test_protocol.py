@@ -100,7 +100,7 @@ def test_keys_and_json_helpers():
      "invalid", "plane contact"),
     ({"type": "controller", "mode": "kinematic"}, "controller.mode", "invalid", "robot-less"),
     ({"type": "controller", "mode": "fast"}, "controller.mode", "invalid", "seiko"),
-    ({"type": "override_force", "forces": {"left_hand": [0, 0, 1]}}, "override_force.left_hand", "refused",
+    ({"type": "override_force", "forces": {"left_hand": [0, 0, 20]}}, "override_force.left_hand", "refused",
      "not in contact"),
     ({"type": "disturbance", "body": "torso", "force": [1, 0, 0], "duration": True}, "disturbance.duration",
      "invalid", "number"),

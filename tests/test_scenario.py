@@ -349,9 +349,13 @@ def test_zero_initial_normal_is_rejected():
     errs = errors_of(base(initial={"contacts": ["left_foot", "right_foot", "left_hand"],
                                    "normals": {"left_hand": [1e-9, 0, 0]}}))
     assert errs == {"initial.normals.left_hand": "a normal of zero length"}
+    errs = errors_of(base(initial={"contacts": ["left_foot", "right_foot", "left_hand"],
+                                   "normals": {"left_hand": [0, 0, 0.5]}}))      # a unit vector (issue 15)
+    assert errs == {"initial.normals.left_hand": "a contact normal must be a unit vector (norm 1 ± 0.001), "
+                                                 "got norm 0.5"}
     scn = parse_scenario(base(initial={"contacts": ["left_foot", "right_foot", "left_hand"],
-                                       "normals": {"left_hand": [0, 0, 0.5]}}))   # any non-zero length
-    assert scn.initial.normals == {"left_hand": (0.0, 0.0, 0.5)}
+                                       "normals": {"left_hand": [0, 0, 1.0005]}}))   # within 0.001 of unit
+    assert scn.initial.normals == {"left_hand": (0.0, 0.0, 1.0005)}
 
 
 @pytest.mark.parametrize("value, text", [

@@ -182,7 +182,7 @@ def check_rules(cmd: BaseModel, info: RobotInfo, enabled: set[str]) -> None:
     if cmd.type == "controller" and cmd.mode not in LIVE_MODES:
         raise CommandRejected("controller.mode", f"{cmd.mode!r} is the robot-less mode of the scenario runner; "
                                                  f"the live service runs one of {', '.join(LIVE_MODES)}")
-    if cmd.type not in RETARGETER_TYPES or cmd.type == "controller":
+    if cmd.type not in RETARGETER_TYPES + ("disturbance",) or cmd.type == "controller":
         return
     errors = check_action(cmd.type, command_action(cmd), info, enabled)
     errors.sort(key=lambda e: e[2])                  # invalid (False) first
@@ -192,7 +192,7 @@ def check_rules(cmd: BaseModel, info: RobotInfo, enabled: set[str]) -> None:
 
 
 def command_action(cmd: BaseModel):
-    """The action a retargeter command carries: the command itself (a ``Move`` …), or the
+    """The action a retargeter or disturbance command carries: the command itself (a ``Move`` …), or the
     ``forces`` mapping of an ``override_force``."""
     return dict(cmd.forces) if cmd.type == "override_force" else cmd
 

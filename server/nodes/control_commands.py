@@ -14,7 +14,7 @@ event stream are its attributes).
 from __future__ import annotations
 
 from server.bus import query_json
-from server.nodes.commands import LIVE_MODES, CommandRejected, describe, parse_command
+from server.nodes.commands import LIVE_MODES, CommandRejected, check_rules, describe, parse_command
 from server.nodes.state import STATS_WINDOW
 from server.protocol import PROTOCOL, error_reply, ok_reply
 from server.scenario import ScenarioError, list_scenarios, load_scenario
@@ -46,6 +46,7 @@ class CommandService:
             raise CommandRejected("robot_link", f"lost ({self.link_reason}): the control node is not commanding",
                                   "unavailable")
         if cmd.type == "disturbance":
+            check_rules(cmd, self.info, set())            # the robot's bounds (server.command_bounds)
             return self._forward(self.keys.robot_request, cmd, "disturbance", "the robot node did not answer")
         with self.lock:
             self.session.command(cmd, self.control_time())

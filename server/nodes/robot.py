@@ -25,6 +25,7 @@ from collections import deque
 import numpy as np
 
 from server.bus import Bus, Latest, query_json, serve_queries
+from server.command_bounds import CommandBounds, check_bounds
 from server.nodes.commands import first_error
 from server.nodes.state import RollingWindow
 from server.protocol import (
@@ -161,6 +162,9 @@ class RobotNode:
             try:
                 d = Disturbance.model_validate(body)
                 self.sim.resolve_body(d.body)
+                bounds = check_bounds("disturbance", d, self._bounds(), {})     # the control node's rules too
+                if bounds:
+                    return error_reply(bounds[0][0], bounds[0][1], command=kind)
             except ValidationError as exc:
                 err = first_error(exc, ("disturbance",))          # disturbance.force[1], as in the docs
                 return error_reply(err.field, err.message, command=kind)
@@ -195,6 +199,11 @@ class RobotNode:
                 self.last_command_time, self.last_command_seq = None, -1
             return self._run_op(swap, kind, {"scenario": getattr(scenario, "name", None)})
         return error_reply("type", f"unknown request {kind!r}; one of: disturbance, reset", command=kind)
+
+    def _bounds(self):
+        if getattr(self, "_command_bounds", None) is None:
+            self._command_bounds = CommandBounds.from_robot(self.robot)
+        return self._command_bounds
 
     def _run_op(self, fn, kind: str, result: dict, timeout: float = 2.0) -> dict:
         done, box = threading.Event(), {}
