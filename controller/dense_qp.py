@@ -35,6 +35,17 @@ COLD = proxsuite.proxqp.InitialGuess.EQUALITY_CONSTRAINED_INITIAL_GUESS
 MAX_ITER, MAX_ITER_IN = 1000, 200
 #: a warm solve needing more iterations than this refreshes the preconditioner at the next solve
 SLOW_SOLVE_ITERATIONS = 100
+#: hard budget of ProxSuite iterations (its ``info.iter``: inner steps + outer steps) per
+#: :meth:`DenseQP.solve` / :meth:`DenseQP.solve_cold` call, retries included. ProxSuite's caps are
+#: per outer step (``max_iter`` outer × ``max_iter_in`` inner): alone they allowed 1000 × 201
+#: iterations per solve, twice with the cold retry — an override of [0, 0, 1e308] N made the
+#: controller QP run 402 000 iterations per tick (12–55 s on this machine). A solve runs in chunks
+#: of outer steps that fit in what is left of the budget, warm from the chunk before.
+TICK_ITERATIONS = 1000
+#: problem data (costs, matrices; bounds apart from ±inf) above this magnitude are refused like
+#: non-finite data: no double-precision solve to eps_abs ~1e-7 exists at that scale
+DATA_LIMIT = 1e15
+MAX_ITER_REACHED = proxsuite.proxqp.QPSolverOutput.PROXQP_MAX_ITER_REACHED
 
 
 class DenseQP:
@@ -66,7 +77,10 @@ class DenseQP:
         self.preconditioner_refreshes = 0   # warm solves that recomputed the preconditioner (count)
         self.slow_solves = 0         # warm solves above SLOW_SOLVE_ITERATIONS (each refreshes the scaling)
         self.refused = 0             # solves refused for non-finite data (status NOT_RUN)
+        self.budget_exhausted = 0    # solve calls stopped at TICK_ITERATIONS (count)
+        self.budget = TICK_ITERATIONS
         self._refresh = False
+        self._abs = np.zeros_like(self._finite)
 
     @property
     def x(self) -> np.ndarray:
@@ -80,16 +94,32 @@ class DenseQP:
             self.qp.init(self.H, self.g, self.A, self.b, self.C, self.l, self.u)
 
     def _run(self) -> None:
-        self.qp.solve()
-        info = self.qp.results.info
-        self.status = info.status
-        self.iterations += int(info.iter)
+        """Solve within what is left of :data:`TICK_ITERATIONS` for this call: chunks of outer
+        steps, each warm from the last, while ProxSuite stops at its outer cap and budget is left."""
+        s, step = self.qp.settings, MAX_ITER_IN + 1          # an outer step costs at most this
+        outer_left = MAX_ITER
+        while True:
+            left = self.budget - self.iterations
+            s.max_iter = max(1, min(outer_left, left // step))
+            self.qp.solve()
+            info = self.qp.results.info
+            self.status = info.status
+            self.iterations += int(info.iter)
+            outer_left -= int(info.iter_ext)
+            if self.status != MAX_ITER_REACHED or outer_left <= 0:
+                break
+            if self.budget - self.iterations < step:
+                self.budget_exhausted += 1
+                break
+            s.initial_guess = WARM                            # go on from this chunk's iterate
 
     def data_usable(self) -> bool:
-        """No NaN anywhere in the problem, no ±inf but in the bounds (two reductions, ≈ 3 µs):
-        ProxSuite fed a NaN iterates to its cap, and a warm start from its NaN result poisons the
-        solves after it."""
-        return math.isfinite(self._finite.sum()) and not math.isnan(self._bounds.min())   # min: NaN if any
+        """No NaN anywhere in the problem, no ±inf but in the bounds, no cost or matrix entry
+        above :data:`DATA_LIMIT` (three reductions, a few µs): ProxSuite fed a NaN iterates to its
+        cap, a warm start from its NaN result poisons the solves after it, and absurd finite data
+        (1e300) only exhaust the budget."""
+        np.abs(self._finite, out=self._abs)
+        return self._abs.max() <= DATA_LIMIT and not math.isnan(self._bounds.min())   # NaN > x is False
 
     def _refuse(self) -> bool:
         self.status = NOT_RUN
@@ -136,6 +166,10 @@ class DenseQP:
             self.iterations = 0
         if not self.data_usable():        # (other box bounds are derived from the checked ones)
             return self._refuse()
+        if self.budget - self.iterations < MAX_ITER_IN + 1:   # the call's budget is spent: no retry
+            self.budget_exhausted += 1
+            self.initialised = False      # the next call starts from scratch
+            return False
         self.qp.settings.initial_guess = COLD
         self._init(l_box, u_box)
         self._run()
@@ -146,7 +180,8 @@ class DenseQP:
         """A one-line reason for a failed solve of the problem ``name``."""
         if self.status == NOT_RUN:
             return f"{name}: non-finite problem data (NaN or inf), not solved"
-        return f"{name}: {self.status.name} after {iterations} iterations"
+        spent = " (the tick's iteration budget)" if iterations > self.budget - MAX_ITER_IN - 1 else ""
+        return f"{name}: {self.status.name} after {iterations} iterations{spent}"
 
     def result_ok(self) -> bool:
         """Solved, and the result is finite (its sum is: a NaN or ±inf anywhere makes it non-finite)."""

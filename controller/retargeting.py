@@ -270,8 +270,8 @@ class RetargetingQP:
             lb, ub = self.l_box.copy(), self.u_box.copy()
             lb[nv:] *= RATE_RELAXATION
             ub[nv:] *= RATE_RELAXATION
-            self.relaxed = d.solve_cold(lb, ub)
-            iterations += d.iterations
+            self.relaxed = d.solve_cold(lb, ub, reset_count=False)   # within the same tick budget
+            iterations = d.iterations
             self.relaxations += int(self.relaxed)
         self.last_status, self.last_iterations = d.status, iterations
         if not d.result_ok():
