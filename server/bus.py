@@ -120,6 +120,7 @@ class Bus:
         self.keys = Keys(prefix)
         self.session = open_session(listen=listen, connect=connect, config_file=config_file, timeout=timeout)
         self.token = self.session.liveliness().declare_token(self.keys.alive(node)) if node else None
+        self.client_id = f"{node or 'client'}:{self.session.zid()}"   # its name to rate limits (rate_limit.py)
         self._closed = False
 
     # --- publishing -----------------------------------------------------------------------
@@ -141,7 +142,7 @@ class Bus:
     def request(self, key: str, obj: dict | None = None, timeout: float = 2.0) -> dict | None:
         """Send a JSON query and return the first JSON reply (a dict), or None when nobody answered."""
         payload = dumps(obj) if obj is not None else None
-        replies = self.session.get(key, payload=payload, timeout=timeout,
+        replies = self.session.get(key, payload=payload, timeout=timeout, attachment=self.client_id,
                                    encoding=zenoh.Encoding.APPLICATION_JSON if payload else None)
         for reply in replies:
             sample = reply.ok if reply.ok is not None else reply.err

@@ -4,6 +4,7 @@ A command is parsed (:func:`server.nodes.commands.parse_command`), then
 
 - ``recording`` is forwarded to the recorder node, ``reset`` and ``disturbance`` to the robot node
   (the reply's error becomes this command's);
+- a client over its rate (:mod:`server.nodes.rate_limit`) is refused first, naming ``rate``;
 - every other type is checked once against the robot and the contacts in contact now and applied
   to the Retargeter under the node's lock (:meth:`server.session.ControlSession.command`).
 
@@ -15,6 +16,7 @@ from __future__ import annotations
 
 from server.bus import query_json
 from server.nodes.commands import LIVE_MODES, CommandRejected, check_rules, describe, parse_command
+from server.nodes.rate_limit import ClientRates, client_of
 from server.nodes.state import STATS_WINDOW
 from server.protocol import PROTOCOL, error_reply, ok_reply
 from server.scenario import ScenarioError, list_scenarios, load_scenario
@@ -24,6 +26,10 @@ class CommandService:
     """``P/control/command`` and ``P/control/stats`` answers of the control node."""
 
     def _command(self, query) -> dict:
+        rates = self.__dict__.setdefault("rates", ClientRates())     # per-client limits (rate_limit.py)
+        refusal = rates.check(client_of(query))
+        if refusal is not None:
+            return error_reply("rate", refusal, "refused")
         try:
             obj = query_json(query)
         except ValueError as exc:

@@ -1,0 +1,61 @@
+"""Issue 15, item 8: a client that floods ``P/control/command`` is refused over its rate, with
+``field: rate`` and a message that says so, while another client is still served.
+
+Real Zenoh sessions on loopback (in this process: a listening node session and two client
+sessions) and the real control node's command service (:class:`server.nodes.control.ControlNode`,
+no robot node: accepted commands answer ``robot_link`` unavailable, which is not a rate refusal).
+Before (main at baff095) nothing limited a client: all 400 commands here were handled.
+"""
+
+from __future__ import annotations
+
+import time
+import uuid
+
+import pytest
+
+from server.bus import Bus
+from server.nodes.control import ControlNode
+from server.nodes.harness import free_port
+from server.nodes.rate_limit import COMMAND_BURST, COMMAND_RATE_HZ, ClientRates
+
+pytestmark = pytest.mark.timeout(120)
+MOVE = {"type": "move", "effector": "left_hand", "delta": [0.0, 0.0, 0.001]}
+
+
+def test_token_bucket_counts():
+    now = [0.0]
+    rates = ClientRates(rate=10.0, burst=5, total=1000.0, clock=lambda: now[0])
+    assert [rates.check("a") for _ in range(6)][:5] == [None] * 5
+    assert "10 commands/s" in rates.check("a")
+    assert rates.check("b") is None                  # another client has its own bucket
+    now[0] += 0.1                                     # 0.1 s at 10/s: one more command
+    assert rates.check("a") is None and rates.check("a") is not None
+
+
+def test_a_flooding_client_is_refused_and_another_is_served(robot):
+    port, prefix = free_port(), "rate" + uuid.uuid4().hex[:8]
+    endpoint = f"tcp/127.0.0.1:{port}"
+    node_bus = Bus("control", prefix, listen=[endpoint])
+    try:
+        ControlNode(node_bus, robot)
+        with Bus("", prefix, connect=[endpoint]) as flood, Bus("", prefix, connect=[endpoint]) as other:
+            key = node_bus.keys.control_command
+            assert flood.request(key, MOVE, timeout=10.0) is not None          # the node answers
+            t0 = time.monotonic()
+            replies = [flood.request(key, MOVE, timeout=5.0) for _ in range(400)]
+            elapsed = time.monotonic() - t0
+            fields = [(r or {}).get("error", {}).get("field") for r in replies]
+            refused = fields.count("rate")
+            allowed = COMMAND_BURST - 1 + COMMAND_RATE_HZ * elapsed             # the bucket's count
+            print(f"400 commands in {elapsed:.2f} s: {refused} refused (bucket allows {allowed:.0f})")
+            if allowed < 400:
+                assert refused >= 400 - allowed - 2, (refused, allowed)
+                assert refused > 0
+                msg = next(r["error"] for r in replies if r["error"]["field"] == "rate")
+                assert msg["kind"] == "refused" and "commands/s from this client" in msg["message"]
+            assert fields.count("robot_link") == 400 - refused                 # the others were handled
+            r = other.request(key, MOVE, timeout=5.0)
+            assert r["error"]["field"] == "robot_link"                          # served, not rate-refused
+    finally:
+        node_bus.close()
