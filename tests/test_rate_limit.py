@@ -59,3 +59,28 @@ def test_a_flooding_client_is_refused_and_another_is_served(robot):
             assert r["error"]["field"] == "robot_link"                          # served, not rate-refused
     finally:
         node_bus.close()
+
+
+def test_moves_queued_before_a_tick_are_coalesced_to_the_newest(robot):
+    """Superseded moves cost the loop nothing: the newest per effector is applied at the tick."""
+    from server.nodes.commands import parse_command
+
+    port, prefix = free_port(), "coal" + uuid.uuid4().hex[:8]
+    node_bus = Bus("control", prefix, listen=[f"tcp/127.0.0.1:{port}"])
+    try:
+        node = ControlNode(node_bus, robot)
+        node.link = "ok"                                 # as after the first sensor frame (no robot node here)
+        rt = node.session.retargeter
+        start = rt.target_pose("left_hand").translation.copy()
+        replies = [node.execute(parse_command({"type": "move", "effector": "left_hand",
+                                               "position": list(start + [0.0, 0.0, dz])}))
+                   for dz in (0.01, 0.02, 0.03)]
+        assert [r["coalesced"] for r in replies] == [False, True, True]
+        assert list(node.pending) == ["left_hand"]
+        with node.lock:
+            node.apply_pending(0.0)
+        assert node.pending == {}
+        goal = rt.filters["left_hand"].goal.position
+        assert goal == pytest.approx(start + [0.0, 0.0, 0.03], abs=1e-12)   # m: the newest, the others dropped
+    finally:
+        node_bus.close()

@@ -85,6 +85,7 @@ class ControlNode(CommandService, StatePublisher):
         self.pipeline = self.session.pipeline.control    # controller.pipeline.ControlPipeline
         self.session.reset(initial_posture(robot, self.scenario))
         self.lock = threading.RLock()
+        self.pending, self._pending_lock = {}, threading.Lock()   # coalesced moves (control_commands.py)
         self.layout = SensorLayout.from_robot(robot)
         self.frame = FrameWriter(COMMAND_MAGIC, robot.n)
         sl = self.layout.slices
@@ -211,6 +212,7 @@ class ControlNode(CommandService, StatePublisher):
             self._event("ERROR", f"the robot fell (robot time {frame.time:.3f} s)")
         t = self.control_time()
         self.session.apply_due(t)
+        self.apply_pending(t)                            # queued moves, newest per effector
         out = self.session.step(m, t)
         theta = out.q_command
         if np.all(np.isfinite(theta)):

@@ -5,6 +5,8 @@ A command is parsed (:func:`server.nodes.commands.parse_command`), then
 - ``recording`` is forwarded to the recorder node, ``reset`` and ``disturbance`` to the robot node
   (the reply's error becomes this command's);
 - a client over its rate (:mod:`server.nodes.rate_limit`) is refused first, naming ``rate``;
+- ``move`` and ``velocity`` are checked, queued and applied by the loop at its next tick, the
+  newest per effector (older queued ones are coalesced away);
 - every other type is checked once against the robot and the contacts in contact now and applied
   to the Retargeter under the node's lock (:meth:`server.session.ControlSession.command`).
 
@@ -21,9 +23,13 @@ from server.nodes.state import STATS_WINDOW
 from server.protocol import PROTOCOL, error_reply, ok_reply
 from server.scenario import ScenarioError, list_scenarios, load_scenario
 
+COALESCED = ("move", "velocity")     # superseded by a newer one for the same effector before the next tick
+
 
 class CommandService:
     """``P/control/command`` and ``P/control/stats`` answers of the control node."""
+
+    pending: dict       # effector → the newest queued move/velocity (ControlNode.__init__)
 
     def _command(self, query) -> dict:
         rates = self.__dict__.setdefault("rates", ClientRates())     # per-client limits (rate_limit.py)
@@ -51,6 +57,8 @@ class CommandService:
         if self.link != "ok":
             raise CommandRejected("robot_link", f"lost ({self.link_reason}): the control node is not commanding",
                                   "unavailable")
+        if cmd.type in COALESCED:
+            return self._queue_motion(cmd)
         if cmd.type == "disturbance":
             check_rules(cmd, self.info, set())            # the robot's bounds (server.command_bounds)
             return self._forward(self.keys.robot_request, cmd, "disturbance", "the robot node did not answer")
@@ -59,6 +67,32 @@ class CommandService:
             self._event("INFO", f"command: {describe(cmd)}")
         self.wake.set()
         return {"time": self.sensor_time, "control_time": self.control_time()}
+
+    def _queue_motion(self, cmd) -> dict:
+        """A ``move`` or ``velocity``: checked now, applied by the loop at its next tick
+        (:meth:`apply_pending`); a newer one for the same effector before that tick supersedes it
+        (``coalesced: true`` in the superseded command's successor's reply), so that a stream of
+        moves costs the loop one application per effector per tick."""
+        check_rules(cmd, self.info, self.session.enabled_contacts())
+        with self._pending_lock:
+            coalesced = self.pending.pop(cmd.effector, None) is not None
+            self.pending[cmd.effector] = cmd
+        self.wake.set()
+        return {"time": self.sensor_time, "control_time": self.control_time(), "coalesced": coalesced}
+
+    def apply_pending(self, t: float) -> None:
+        """Apply the queued motions at control time ``t`` (s); called by the loop under the lock.
+        One refused by then (its effector went into contact meanwhile) is reported as a WARN event."""
+        if not self.pending:
+            return
+        with self._pending_lock:
+            items, self.pending = self.pending, {}
+        for cmd in items.values():
+            try:
+                self.session.command(cmd, t)
+                self._event("INFO", f"command: {describe(cmd)}")
+            except CommandRejected as exc:
+                self._event("WARN", f"command {describe(cmd)} not applied: {exc.field}: {exc.message}")
 
     def _forward(self, key: str, cmd, field: str, silence: str, timeout: float = 3.0,
                  payload: dict | None = None) -> dict:
