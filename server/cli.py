@@ -28,6 +28,7 @@ from collections.abc import Callable  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 EXIT_OK, EXIT_FAILURE, EXIT_USAGE = 0, 1, 2
+NO_EXPERT_HELP = "refuse the expert commands override_force and disturbance (live use on a robot)"
 ROBOT_HELP = ("robot: a shipped name (controller/robots/) or a config file (default: the scenario's robot, "
               "else controller.robots.DEFAULT_ROBOT)")
 
@@ -208,6 +209,7 @@ def _add_live(sub: argparse._SubParsersAction) -> None:
     add_token_arguments(run)
     add_rerun_arguments(run, RERUN_GRPC_PORT, RERUN_WEB_PORT)
     run.add_argument("--no-restart", action="store_true", help="do not restart a node that dies")
+    run.add_argument("--no-expert", action="store_true", help=NO_EXPERT_HELP)
     run.add_argument("--realtime", choices=("auto", "fifo", "pinned", "nice", "off"), default="auto",
                      help="scheduling of the hub, robot and control: auto (default) is nice -10 on 2 cores or "
                           "fewer, else SCHED_FIFO 10 (printed at start with its reason)")
@@ -240,6 +242,7 @@ def _add_live(sub: argparse._SubParsersAction) -> None:
         p.add_argument("--realtime", choices=("fifo", "pinned", "nice", "off"), default="fifo",
                        help="scheduling of the 500 Hz loop: SCHED_FIFO 10 (default; falls back to nice -10), "
                             "nice -10, or unchanged")
+        p.add_argument("--no-expert", action="store_true", help=NO_EXPERT_HELP)
     recorder = node("recorder", "the recorder node (control state → .rrd)", scenario=False)
     recorder.add_argument("--recordings-dir", type=Path, default=rec_dir)
     recorder.add_argument("--record", metavar="OUT.rrd", type=Path, help="start recording to this file at once")

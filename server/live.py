@@ -147,6 +147,7 @@ def cmd_robot(args) -> int:
     from server.nodes.robot import RobotNode
     priority, stop, robot, scenario, bus = _loop_node("robot", args)
     node = RobotNode(bus, robot, scenario, command_wait=args.command_wait * 1e-3)
+    node.expert = not args.no_expert
     say("robot", f"simulating {robot.name} at {1 / robot.dt:.0f} Hz (epoch {node.epoch}, "
                  f"scenario {scenario.name if scenario else None}, {priority})")
     try:
@@ -163,6 +164,7 @@ def cmd_control(args) -> int:
     from server.nodes.control import ControlNode
     priority, stop, robot, scenario, bus = _loop_node("control", args)
     node = ControlNode(bus, robot, mode=args.controller, scenario=scenario)
+    node.expert = not args.no_expert
     say("control", f"{args.controller} controller waiting for {bus.keys.robot_sensors} ({priority})")
     try:
         node.run(stop)                              # closes the bus
@@ -308,7 +310,7 @@ class Child:
 def children(args, endpoint: str, token_file=None) -> list[Child]:
     bus = ["--prefix", args.prefix, "--connect", endpoint, "--robot", robot_name(args)]
     scn = ["--scenario", args.scenario] if args.scenario else []
-    rt = ["--realtime", args.realtime]
+    rt = ["--realtime", args.realtime] + (["--no-expert"] if getattr(args, "no_expert", False) else [])
     out = [Child("robot", ["robot", *bus, *scn, *rt]),
            Child("control", ["control", *bus, *scn, "--controller", args.controller, *rt]),
            Child("recorder", ["recorder", *bus, "--recordings-dir", str(args.recordings_dir)]

@@ -84,3 +84,26 @@ def test_moves_queued_before_a_tick_are_coalesced_to_the_newest(robot):
         assert goal == pytest.approx(start + [0.0, 0.0, 0.03], abs=1e-12)   # m: the newest, the others dropped
     finally:
         node_bus.close()
+
+
+def test_expert_commands_can_be_turned_off(robot):
+    """``--no-expert`` (seiko run, control, robot): override_force and disturbance refused, naming the type."""
+    from server.cli import build_parser
+    from server.nodes.commands import CommandRejected, parse_command
+
+    assert build_parser().parse_args(["run", "--no-expert"]).no_expert
+    assert build_parser().parse_args(["control", "--no-expert"]).no_expert
+    port, prefix = free_port(), "exp" + uuid.uuid4().hex[:8]
+    node_bus = Bus("control", prefix, listen=[f"tcp/127.0.0.1:{port}"])
+    try:
+        node = ControlNode(node_bus, robot)
+        node.link, node.expert = "ok", False
+        for obj in ({"type": "override_force", "forces": {"left_foot": [0, 0, 440]}},
+                    {"type": "disturbance", "body": "torso", "force": [60, 0, 0], "duration": 0.15}):
+            with pytest.raises(CommandRejected) as err:
+                node.execute(parse_command(obj))
+            assert (err.value.field, err.value.kind) == (obj["type"], "refused")
+            assert "expert" in err.value.message
+        assert node.execute(parse_command(MOVE))["coalesced"] is False       # other commands still served
+    finally:
+        node_bus.close()

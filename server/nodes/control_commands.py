@@ -23,6 +23,7 @@ from server.nodes.state import STATS_WINDOW
 from server.protocol import PROTOCOL, error_reply, ok_reply
 from server.scenario import ScenarioError, list_scenarios, load_scenario
 
+EXPERT = ("override_force", "disturbance")   # refused under --no-expert
 COALESCED = ("move", "velocity")     # superseded by a newer one for the same effector before the next tick
 
 
@@ -30,6 +31,7 @@ class CommandService:
     """``P/control/command`` and ``P/control/stats`` answers of the control node."""
 
     pending: dict       # effector → the newest queued move/velocity (ControlNode.__init__)
+    expert = True       # False (--no-expert): override_force and disturbance are refused
 
     def _command(self, query) -> dict:
         rates = self.__dict__.setdefault("rates", ClientRates())     # per-client limits (rate_limit.py)
@@ -49,6 +51,9 @@ class CommandService:
 
     def execute(self, cmd) -> dict:
         """Apply one validated command; raises :class:`CommandRejected`."""
+        if not self.expert and cmd.type in EXPERT:
+            raise CommandRejected(cmd.type, f"{cmd.type} is an expert command, turned off on this service "
+                                            "(--no-expert)", "refused")
         if cmd.type == "recording":
             return self._forward(self.keys.recorder_request, cmd, "recording", "no recorder node answered",
                                  timeout=10.0)

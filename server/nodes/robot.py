@@ -88,6 +88,8 @@ def make_simulation(robot, scenario=None):
 class RobotNode:
     """The simulated robot on the bus. ``run(stop)`` loops until the ``threading.Event`` is set."""
 
+    expert = True       # False (--no-expert): a disturbance request is refused
+
     def __init__(self, bus: Bus, robot, scenario=None, *, stale_after: float = LINK_TIMEOUT_S,
                  command_wait: float = COMMAND_WAIT_S):
         self.bus, self.robot, self.scenario = bus, robot, scenario
@@ -155,6 +157,9 @@ class RobotNode:
             return error_reply("protocol", f"this node speaks protocol {PROTOCOL}, got {obj.get('protocol')!r}")
         kind = obj.get("type")
         body = {k: v for k, v in obj.items() if k not in ("type", "protocol")}
+        if kind == "disturbance" and not self.expert:
+            return error_reply("disturbance", "disturbance is an expert command, turned off on this service "
+                                              "(--no-expert)", "refused", command=kind)
         if kind == "disturbance":
             from pydantic import ValidationError
 
