@@ -74,3 +74,20 @@ def test_a_retried_solve_shares_the_budget(scale):
     q = random_qp(scale)
     q.solve()
     assert q.cold_restarts == 1 and q.iterations <= TICK_ITERATIONS
+
+
+def test_the_fuzzers_legal_sequence_keeps_ticks_bounded(robot):
+    """Issue 15's live reproduction (disable left_foot on a fresh stack, then enable left_hand with
+    no surface to touch: 5.8 s stalls, base 1.05 → 0.81 m) in lockstep: every tick within the
+    budget (measured here: controller ≤ 6, retargeting ≤ 40 iterations per tick), standing."""
+    runner = ScenarioRunner(parse_scenario({
+        "name": "fuzz", "duration": 1.5, "controller": "seiko",
+        "events": [{"at": 0.1, "contact": {"effector": "left_foot", "enabled": False}},
+                   {"at": 0.2, "contact": {"effector": "left_hand", "enabled": True}}]}), robot=robot)
+    its = []
+    m = runner.run(on_tick=lambda run: its.append((run.pipeline.control.controller.last_iterations,
+                                                   run.last_report.iterations)))
+    its = np.array(its)
+    assert its.max() <= TICK_ITERATIONS
+    assert m["solver_failures"] == 0 and m["controller_faults"] == 0
+    assert not m["fell"] and m["min_base_height_m"] > 1.04                # m (1.0495 measured over 3 s)
