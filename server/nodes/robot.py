@@ -25,6 +25,7 @@ from collections import deque
 import numpy as np
 
 from server.bus import Bus, Latest, query_json, serve_queries
+from server.command_bounds import CommandBounds, check_bounds
 from server.descriptions import mesh_files, mesh_reply, model_description, robot_description, world_message
 from server.nodes.commands import first_error
 from server.nodes.state import RollingWindow
@@ -83,6 +84,8 @@ def make_simulation(robot, scenario=None):
 
 class RobotNode:
     """The simulated robot on the bus. ``run(stop)`` loops until the ``threading.Event`` is set."""
+
+    expert = True       # False (--no-expert): a disturbance request is refused
 
     def __init__(self, bus: Bus, robot, scenario=None, *, stale_after: float = LINK_TIMEOUT_S,
                  command_wait: float = COMMAND_WAIT_S):
@@ -153,6 +156,9 @@ class RobotNode:
             return error_reply("protocol", f"this node speaks protocol {PROTOCOL}, got {obj.get('protocol')!r}")
         kind = obj.get("type")
         body = {k: v for k, v in obj.items() if k not in ("type", "protocol")}
+        if kind == "disturbance" and not self.expert:
+            return error_reply("disturbance", "disturbance is an expert command, turned off on this service "
+                                              "(--no-expert)", "refused", command=kind)
         if kind == "disturbance":
             from pydantic import ValidationError
 
@@ -160,6 +166,9 @@ class RobotNode:
             try:
                 d = Disturbance.model_validate(body)
                 self.sim.resolve_body(d.body)
+                bounds = check_bounds("disturbance", d, self._bounds(), {})     # the control node's rules too
+                if bounds:
+                    return error_reply(bounds[0][0], bounds[0][1], command=kind)
             except ValidationError as exc:
                 err = first_error(exc, ("disturbance",))          # disturbance.force[1], as in the docs
                 return error_reply(err.field, err.message, command=kind)
@@ -194,6 +203,11 @@ class RobotNode:
                 self.last_command_time, self.last_command_seq = None, -1
             return self._run_op(swap, kind, {"scenario": getattr(scenario, "name", None)})
         return error_reply("type", f"unknown request {kind!r}; one of: disturbance, reset", command=kind)
+
+    def _bounds(self):
+        if getattr(self, "_command_bounds", None) is None:
+            self._command_bounds = CommandBounds.from_robot(self.robot)
+        return self._command_bounds
 
     def _run_op(self, fn, kind: str, result: dict, timeout: float = 2.0) -> dict:
         done, box = threading.Event(), {}
