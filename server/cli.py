@@ -295,7 +295,9 @@ def cmd_grid(args) -> int:
     grid = load_grid(args.grid)
     stem = grid.name
     if args.robot is not None:
-        grid = grid.model_copy(update={"scenario": {**grid.scenario, "robot": args.robot}})
+        # the grid's robot_config names its own robot's joints: another robot runs with its own config
+        keep = grid.robot_config if args.robot == grid.robot else {}
+        grid = grid.model_copy(update={"scenario": {**grid.scenario, "robot": args.robot}, "robot_config": keep})
         stem = f"{grid.name}_{Path(args.robot).stem}"
     results = args.results or Path("out/grids") / f"{stem}.jsonl"
 

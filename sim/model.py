@@ -242,6 +242,11 @@ def _add_servos(spec: mujoco.MjSpec, robot, opts: SimOptions, err: ModelError) -
         a.ctrllimited = mujoco.mjtLimited.mjLIMITED_FALSE
         a.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
         a.forcerange = [-float(robot.effort_limit[i]), float(robot.effort_limit[i])]
+        # MuJoCo's URDF import also clamps the joint's total actuator force at the URDF effort
+        # (jnt_actfrcrange); left alone, a [joints.effort] override raised the actuator's range only:
+        # the sensor read 70 N·m on arm_left_4 while 17.9 N·m reached the joint
+        joint.actfrclimited = mujoco.mjtLimited.mjLIMITED_TRUE
+        joint.actfrcrange = a.forcerange
     return armature
 
 

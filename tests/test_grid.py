@@ -133,6 +133,31 @@ def test_effort_override_is_the_one_table_of_retargeting_controller_and_mujoco(r
             robot_from_config(cfg)
 
 
+def test_effort_override_reaches_the_joint_in_mujoco(robot):
+    """The override is the torque MuJoCo applies, not only the actuator's range: its URDF import also
+    clamps each joint's actuator force at the URDF effort (jnt_actfrcrange). With the elbow at the
+    reference's 70 N·m, 12 kg at the wrist (31.5 N·m of gravity on arm_left_4, over the URDF's 17.86)
+    is held after 0.3 s: applied = sensor = gravity, the joint bent by τ/K only (measured 31.78 N·m,
+    3.2 mrad; before the joint clamp followed the override: 17.86 N·m applied, 70 read, 0.40 rad sag)."""
+    cfg = copy.deepcopy(robot.raw)
+    cfg["joints"]["effort"] = {"arm_*_3_joint": 70.0, "arm_*_4_joint": 70.0}
+    ref = robot_from_config(cfg)
+    sim = Simulation(ref, model_error={"payload": {"effector": "left_hand", "mass": 12.0, "at": "wrist"}})
+    j = sim.model.joint("arm_left_4_joint")
+    assert sim.model.jnt_actfrcrange[j.id].tolist() == [-70.0, 70.0]                    # N·m
+    i = ref.joint_names.index("arm_left_4_joint")
+    sim.reset(ref.q_default)
+    sim.set_joint_commands(ref.q_default[7:])
+    sim.step(0.3)
+    dof = sim.model.jnt_dofadr[j.id]
+    applied, gravity = float(sim.data.qfrc_actuator[dof]), float(sim.data.qfrc_bias[dof])
+    assert abs(applied) > robot.effort_limit[i] + 10.0                                  # N·m, past the URDF's 17.86
+    assert applied == pytest.approx(float(sim.read_sensors().joint_torques[i]), abs=0.01)   # N·m, sensor = applied
+    assert applied == pytest.approx(gravity, abs=1.0)                                   # N·m, held (31.78 vs 31.54)
+    sag = float(sim.q_pinocchio()[7 + i] - ref.q_default[7 + i])
+    assert sag == pytest.approx(-applied / ref.stiffness[i], abs=5e-4)                  # rad, τ/K (3.2 mrad)
+
+
 # --- the payload and the stop at a fall (MuJoCo) ---------------------------------------------------
 def _feet_force(sim: Simulation, seconds: float) -> float:
     """N, total measured normal force of the soles after ``seconds`` s holding the default posture."""

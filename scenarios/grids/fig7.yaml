@@ -30,7 +30,21 @@ scenario:
   robot: talos
   initial: {contacts: [left_foot, right_foot]}
   controller_gains: {gain_d: 0.02}        # Kd after Fig. 5 (paper)
-  model_error: {payload: {effector: left_hand, mass: 0.0}}
+  # The extra hand mass hangs at the wrist (the last arm joint's origin), unmodelled. The paper's
+  # Talos has 8 N·m wrist joints (arm 6 and 7): 12 kg at the hand's contact point, 0.222 m further,
+  # needs 26 N·m there and the wrist folds at once (measured: arm_left_7 at its effort from 0.1 s);
+  # its full control held 12 kg 10/10 at 2 cm/s, so its mass sat on the wrist, where the shoulder
+  # and elbow carry it.
+  model_error: {payload: {effector: left_hand, mass: 0.0, at: wrist}}
+# The paper's robot (the reference's talos_stump.urdf, seiko-reference-implementation.md §6.5): arm
+# 100/100/70/70/20/8/8 N·m, torso 200 N·m, where example-robot-data's talos_reduced has 44.6/22.3/
+# 17.9/17.9/3/6.6/6.6 and 78: with those the 17.9 N·m elbow cannot hold 10 kg (31.5 N·m of gravity on
+# arm_left_4 at the start posture with 12 kg), the arm drops and swings and the robot rocks on its
+# sole edges (CoP at ±0.10 m) until it falls. Used by the retargeting, the controller and MuJoCo.
+robot_config:
+  joints:
+    effort: {"torso_*": 200.0, "arm_*_1_joint": 100.0, "arm_*_2_joint": 100.0, "arm_*_3_joint": 70.0,
+             "arm_*_4_joint": 70.0, "arm_*_5_joint": 20.0, "arm_*_6_joint": 8.0, "arm_*_7_joint": 8.0}
 paper:
   source: Rouxel et al., RA-L 2024, Fig. 7 (counts of falls avoided out of 10)
   trials: 10

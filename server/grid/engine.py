@@ -55,8 +55,6 @@ class GridSummary:
 
 def plan(grid: Grid, results: str | Path, fresh: bool = False) -> tuple[list[Run], int, dict[Run, float]]:
     """``(runs to do, runs skipped, planned simulated seconds per run)`` of ``grid`` against ``results``."""
-    from server.grid.task import _robot
-
     version = code_version()
     done = set()
     if not fresh:
@@ -64,7 +62,7 @@ def plan(grid: Grid, results: str | Path, fresh: bool = False) -> tuple[list[Run
         done = {k for k, r in latest(read_results(results), fields).items() if r["status"] in FINISHED}
     all_runs = runs(grid)
     todo = [r for r in all_runs if key_string(r.key(grid, version)) not in done]
-    robot = _robot(grid.robot)
+    robot = grid.load_robot()
     start = effector_start(robot, grid.sequence.effector)
     targets = far_targets(grid)
     cost = {r: planned_duration(grid, r, start, targets) for r in todo}

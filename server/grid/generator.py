@@ -99,9 +99,12 @@ def planned_duration(grid: Grid, run: Run, start: np.ndarray, targets: np.ndarra
 def check_grid(grid: Grid, source: str | None = None) -> None:
     """Build and validate one scenario per cell and mode (trial 0) on the grid's robot; raises
     :class:`ScenarioError` with the first cell's errors, named by cell."""
-    from controller import load_robot
+    from controller.robot import RobotConfigError
 
-    robot = load_robot(grid.robot)
+    try:
+        robot = grid.load_robot()
+    except RobotConfigError as exc:   # a robot_config the robot's config parser refuses
+        raise ScenarioError([("robot_config", str(exc))], source) from None
     info = RobotInfo.from_robot(robot)
     start = effector_start(robot, grid.sequence.effector) if grid.sequence.effector in robot.effectors else None
     if start is None:

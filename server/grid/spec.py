@@ -116,6 +116,9 @@ class Grid(_Model):
     modes: list[Mode] = Field(min_length=1)
     sequence: Sequence
     scenario: dict = {}                     # base scenario keys (robot, controller_gains, model_error, ...)
+    # tables merged into the robot's TOML for every run of this grid (e.g. ``joints.effort``): the
+    # retargeting, the controller and MuJoCo see the same robot
+    robot_config: dict[str, dict] = {}
     paper: PaperCounts | None = None
 
     @model_validator(mode="after")
@@ -145,6 +148,13 @@ class Grid(_Model):
     def robot(self) -> str:
         from controller.robots import DEFAULT_ROBOT
         return str(self.scenario.get("robot", DEFAULT_ROBOT))
+
+    def load_robot(self):
+        """The grid's robot: ``scenario.robot``'s config with ``robot_config`` merged in (cached per process)."""
+        import json
+
+        from server.grid.task import robot_for
+        return robot_for(self.robot, json.dumps(self.robot_config, sort_keys=True))
 
     def subset(self, rows: list[float] | None = None, columns: list[float] | None = None,
                trials: int | None = None, modes: list[str] | None = None) -> Grid:

@@ -37,10 +37,20 @@ SPEED_WINDOW_S = 0.1      # s, window of the hand speed
 
 
 @lru_cache(maxsize=4)
-def _robot(name: str):
-    from controller import load_robot
+def robot_for(name: str, config_json: str = "{}"):
+    """Robot ``name`` (shipped name or TOML path) with the tables of ``config_json`` (a grid's
+    ``robot_config``) merged into its config, one level below the top: ``{"joints": {"effort": ...}}``
+    replaces ``[joints.effort]`` and keeps the other ``[joints]`` tables. Loaded once per process."""
+    import json
+    import tomllib
 
-    return load_robot(name)
+    from controller.robot import config_path, robot_from_config
+
+    with open(config_path(name), "rb") as f:
+        cfg = tomllib.load(f)
+    for table, entries in json.loads(config_json).items():
+        cfg[table] = {**cfg.get(table, {}), **entries} if isinstance(entries, dict) else entries
+    return robot_from_config(cfg)
 
 
 def joint_groups(joint_names: list[str]) -> dict[str, np.ndarray]:
@@ -130,7 +140,7 @@ def run_task(grid_data: dict, run: dict, expected_version: str, key: str) -> dic
                            f"{expected_version}: install the same seiko-teleop on every worker")
     grid = Grid.model_validate(grid_data)
     r = Run(**run)
-    robot = _robot(grid.robot)
+    robot = grid.load_robot()
     scenario = build_scenario(grid, r, robot)
     runner = ScenarioRunner(scenario, robot=robot)
     probe = RunProbe(runner, grid.sequence.effector)
