@@ -42,6 +42,14 @@ def test_fig7_file_is_the_papers_grid(fig7):
     # the paper's overall successes, 30/250, 135/250, 181/250
     paper = [sum(map(sum, fig7.paper.counts[m])) for m in ("open_loop", "no_torque_limits", "full")]
     assert paper == [18, 91, 128]                         # the paper's counts in those three rows
+    # the paper's robot: the reference's arm and torso efforts (talos_stump.urdf), the payload at the wrist
+    ref = fig7.load_robot()
+    efforts = {j: ref.effort_limit[ref.joint_names.index(j)] for j in
+               ("torso_1_joint", "arm_left_1_joint", "arm_left_4_joint", "arm_left_5_joint", "arm_left_7_joint")}
+    assert efforts == {"torso_1_joint": 200.0, "arm_left_1_joint": 100.0, "arm_left_4_joint": 70.0,
+                       "arm_left_5_joint": 20.0, "arm_left_7_joint": 8.0}                   # N·m
+    assert ref.effort_limit[ref.joint_names.index("leg_left_4_joint")] == 300.0          # legs: the URDF's
+    assert fig7.scenario["model_error"]["payload"]["at"] == "wrist"
 
 
 @pytest.mark.parametrize("edit, field", [
@@ -70,6 +78,12 @@ def test_a_cell_the_robot_refuses_is_named(tmp_path):
     with pytest.raises(ScenarioError) as exc:
         load_grid(path)
     assert exc.value.errors[0][0].startswith("cell speed=60, mass=0, mode open_loop: events[0].move.speed")
+    data["rows"]["values"] = [2]
+    data["robot_config"]["joints"]["effort"]["arm_*_4_joint"] = -70.0
+    path.write_text(yaml.safe_dump(data))
+    with pytest.raises(ScenarioError, match=r"robot_config: joints.effort: .*arm_left_4_joint"):
+        load_grid(path)
+    data["robot_config"]["joints"]["effort"]["arm_*_4_joint"] = 70.0
     data["sequence"]["effector"] = "left_paw"
     path.write_text(yaml.safe_dump(data))
     with pytest.raises(ScenarioError, match="sequence.effector: unknown effector 'left_paw'"):
@@ -178,9 +192,11 @@ def test_payload_is_unmodelled_mass_at_the_hand_and_zero_is_allowed(robot):
 
 
 def test_a_run_ends_at_the_fall(fig7, robot):
-    """12 kg at the hand's contact point needs 2.05 N·m/kg on the wrist (arm_left_7, effort 8 N·m):
-    the hand drops and the robot falls; the run stops one control period after the fall."""
-    grid = fig7.subset(rows=[20], columns=[12], trials=1)
+    """fig7 on the URDF's arm (no robot_config) with 12 kg at the hand's contact point: 2.05 N·m/kg on
+    the 6.6 N·m wrist (arm_left_7) and 31.5 N·m on the 17.9 N·m elbow, the arm drops and swings and
+    the robot falls; the run stops one control period after the fall."""
+    base = {**fig7.scenario, "model_error": {"payload": {"effector": "left_hand", "mass": 0.0, "at": "contact"}}}
+    grid = fig7.subset(rows=[20], columns=[12], trials=1).model_copy(update={"robot_config": {}, "scenario": base})
     rec = run_task(grid.model_dump(mode="json"), Run("full", 20.0, 12.0, 0).__dict__,
                    __import__("server.grid.results", fromlist=["code_version"]).code_version(), "test")
     assert rec["fell"] and rec["status"] == "fell"
@@ -189,3 +205,35 @@ def test_a_run_ends_at_the_fall(fig7, robot):
     assert rec["saturated_s"].get("arm_left_7_joint", 0.0) > 0.1                          # s at |τ| ≥ 0.98 effort
     scn = parse_scenario({"name": "stand", "duration": 0.5, "controller": "seiko", "stop_at_fall": True})
     assert ScenarioRunner(scn, robot=robot).run()["sim_time_s"] == pytest.approx(0.5)     # no fall: full length
+
+
+def test_fig7_robot_holds_12_kg_at_the_wrist_under_full_control(fig7):
+    """The first 1.5 s of fig7's 12 kg cell (full control; the reach starts at 1.0 s): the reference's
+    arm holds the unmodelled 12 kg, the hand stays where the retargeting puts it and the soles' CoP
+    inside them. Measured: arm torque ratio ≤ 0.461 (arm_left_4, 31.8 of 70 N·m), hand ≤ 7.7 mm from
+    its desired position, CoP ≤ 0.053 m from the sole centre. On the URDF's arm the elbow (17.9 N·m) gave way at once: the
+    hand fell 0.27 m in 0.4 s and the CoP of both soles swung to their edges (±0.10 m) until the fall."""
+    ref = fig7.load_robot()
+    scn = build_scenario(fig7, Run("full", 2.0, 12.0, 0), ref)
+    runner = ScenarioRunner(scn, robot=ref)
+    sim = runner.plant.sim
+    hand = sim.model.site(sim.sim_model.effectors["left_hand"].site).id
+    arm = np.array([i for i, j in enumerate(ref.joint_names) if j.startswith("arm_left")])
+    peak = {"ratio": 0.0, "hand_m": 0.0, "cop_m": 0.0}
+
+    def probe(r):
+        if r.tick < 100:                 # the first 0.2 s: the servos take up the load
+            return
+        m = r.plant.measurement
+        peak["ratio"] = max(peak["ratio"], float(np.max(np.abs(m.joint_torques[arm]) / ref.effort_limit[arm])))
+        err = sim.data.site_xpos[hand] - r.retargeter.effector_pose("left_hand").translation
+        peak["hand_m"] = max(peak["hand_m"], float(np.linalg.norm(err)))
+        for foot in ("left_foot", "right_foot"):
+            w = m.wrenches[foot]
+            peak["cop_m"] = max(peak["cop_m"], float(np.hypot(w[4], w[3]) / w[2]))
+
+    out = runner.run(duration=1.5, on_tick=probe)
+    assert not out["fell"]
+    assert peak["ratio"] < 0.5                        # measured 0.461 (arm_left_4)
+    assert peak["hand_m"] < 0.01                      # m, measured 0.0077
+    assert peak["cop_m"] < 0.06                       # m, measured 0.053 (the URDF's arm: 0.10, the edge)

@@ -37,6 +37,16 @@ def overall(succ, done) -> float:
     return float(np.sum(succ)) / n if n else float("nan")
 
 
+def paper_success(grid: Grid, mode: str, done) -> float:
+    """The paper's success of ``mode`` over the cells with a finished run in ``done`` (all of them
+    when the grid was run whole); nan without the paper's counts or a finished run."""
+    table = grid.paper.counts.get(mode) if grid.paper else None
+    ran = np.asarray(done) > 0
+    if table is None or not ran.any():
+        return float("nan")
+    return float(np.sum(np.asarray(table, float)[ran]) / (grid.paper.trials * int(ran.sum())))
+
+
 def _causes(records: list[dict], mode: str) -> list[tuple[str, int]]:
     """Most common causes among the falls of ``mode``: the joint saturated longest, else the reason."""
     c: collections.Counter = collections.Counter()
@@ -62,13 +72,19 @@ def markdown(grid: Grid, records: list[dict]) -> str:
     versions = sorted({r.get("code_version", "?") for r in records})
     lines.append(f"Grid `{grid.name}`: {len(records)} runs in the results, code version(s) {', '.join(versions)}, "
                  f"{workers} Dask worker(s), sum of run wall times {wall / 3600:.2f} h.")
+    total = len(grid.modes) * len(rows.values) * len(cols.values) * grid.trials
+    reduced = len(records) < total
+    if reduced:
+        lines.append(f"**Reduced grid**: {len(records)} of the grid's {total} runs (cells not run show –); the "
+                     "paper's success is taken over the same cells as ours.")
     lines.append("")
-    summary = ["| mode | success (ours) | runs finished | errors | paper | wall per run, median (s) | RTF per run, "
-               "median [min, max] |", "|---|---|---|---|---|---|---|"]
+    summary = ["| mode | success (ours) | runs finished | errors | paper" + (" (same cells)" if reduced else "")
+               + " | wall per run, median (s) | RTF per run, median [min, max] |", "|---|---|---|---|---|---|---|"]
     for mode in grid.modes:
         succ, done, err = cell_counts(records, grid, mode.name)
         paper = grid.paper.counts.get(mode.name) if grid.paper else None
-        p = f"{np.sum(paper) / (grid.paper.trials * np.size(paper)):.2f}" if paper else "–"
+        p = paper_success(grid, mode.name, done)
+        p = "–" if np.isnan(p) else f"{p:.2f}"
         summary.append(f"| {mode.label} | {overall(succ, done):.2f} ({int(np.sum(succ))}/{int(np.sum(done))}) | "
                        f"{int(np.sum(done))} | {int(np.sum(err))} | {p} | {_timing(records, mode.name)} |")
         lines += [f"**{mode.label}** (`{mode.name}`): runs without a fall / runs finished"
@@ -142,7 +158,7 @@ def figure(grid: Grid, records: list[dict], path: Path, caption: str) -> None:
                 a = np.array(table, float)
                 _heatmap(axes[1, k], a / grid.paper.trials, [[str(int(x)) for x in r] for r in table], grid,
                          f"paper: {mode.label}")
-                paper_overall.append(float(a.sum() / (grid.paper.trials * a.size)))
+                paper_overall.append(paper_success(grid, mode.name, done))   # over the cells we ran
             else:
                 axes[1, k].axis("off")
                 paper_overall.append(np.nan)
