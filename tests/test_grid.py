@@ -211,8 +211,9 @@ def test_fig7_robot_holds_12_kg_at_the_wrist_under_full_control(fig7):
     """The first 1.5 s of fig7's 12 kg cell (full control; the reach starts at 1.0 s): the reference's
     arm holds the unmodelled 12 kg, the hand stays where the retargeting puts it and the soles' CoP
     inside them. Measured: arm torque ratio ≤ 0.461 (arm_left_4, 31.8 of 70 N·m), hand ≤ 7.7 mm from
-    its desired position, CoP ≤ 0.053 m from the sole centre. On the URDF's arm the elbow (17.9 N·m) gave way at once: the
-    hand fell 0.27 m in 0.4 s and the CoP of both soles swung to their edges (±0.10 m) until the fall."""
+    its desired position, CoP ≤ 0.053 m from the sole centre. On the URDF's arm the elbow (17.9 N·m)
+    gave way at once: the hand fell 0.27 m in 0.4 s and the CoP of both soles swung to their edges
+    (±0.10 m) until the fall."""
     ref = fig7.load_robot()
     scn = build_scenario(fig7, Run("full", 2.0, 12.0, 0), ref)
     runner = ScenarioRunner(scn, robot=ref)
