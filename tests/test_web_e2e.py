@@ -49,13 +49,18 @@ from server.nodes.harness import STRETCH, Deadline
 ROOT = Path(__file__).resolve().parents[1]
 ARTIFACTS = ROOT / "test-artifacts"
 CHROMIUM = Path("/usr/bin/chromium")
-# software WebGL (SwiftShader) for the 3D view; the page itself rastered and composited on the CPU
-# (SwiftShader for those too made the panel's five re-layouts a second cost frames the canvas needed)
-CHROME_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-gpu-rasterization",
-               "--disable-gpu-compositing", "--disable-quic", "--no-first-run",
+# software WebGL: ANGLE on SwiftShader in the GPU process, which also composites the page. Not
+# --disable-gpu: that composites in software, so every WebGL frame is read back (glReadPixels) on
+# the page's main thread, which then blocks for the whole SwiftShader frame (0.5-1 s here for the
+# robot and its ghost, once a second even when idle: viser's heartbeat) and every Playwright call
+# waited behind it (0.2-1.9 s per call, against 4-20 ms this way; docs/benchmarks.md, Test suite)
+CHROME_ARGS = ["--headless", "--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
+               "--ignore-gpu-blocklist", "--disable-quic", "--no-first-run",
                "--disable-background-networking", "--disable-component-update", "--disable-sync"]
 VIEW = {"width": 960, "height": 640}         # the interactive page (software WebGL: small is fast)
 README_VIEW = {"width": 1280, "height": 800}  # the second browser, which takes docs/ui.png
+# the 3D view's device pixel ratio (viser's fixedDpr): half the pixels' SwiftShader work; docs/ui.png at 1
+DPR = float(os.environ.get("SEIKO_E2E_DPR", "0.5"))
 # the robot from its left, the left hand on the wall, the robot left of the floating panel
 README_CAMERA = ((0.4, 2.1, 1.45), (-0.35, 0.1, 0.8))
 # the README view: these folders collapsed and the panel scrolled to "Contacts", so the left hand's
@@ -65,6 +70,7 @@ README_STYLE = ".mantine-Notification-root { visibility: hidden !important; }"
 FOV = np.deg2rad(75.0)                        # viser's default vertical field of view
 WALL_X = 0.56                                 # the wall's surface (m), in front of the left hand
 DEADLINE = 60.0                               # s, for any one effect to show on the bus or the page
+TRY_DEADLINE = 15.0                           # s, for one GUI action's effect before it is retried
 UPDATE_UI_PNG = os.environ.get("SEIKO_UPDATE_UI_PNG", "") not in ("", "0")
 
 # a loaded 2-core machine: ~5 min idle, much more under load
@@ -107,10 +113,13 @@ def poll(pred, timeout: float, period: float = 0.2) -> bool:
     return bool(pred())
 
 
-def attempt(action, check, what: str, tries: int = 3, timeout: float = DEADLINE) -> None:
-    """Do a GUI action until its effect shows on the bus. On a loaded machine the control node
-    can refuse a command while the robot's sensor frames are late (``robot_link`` lost; the page
-    shows that refusal), so an action is retried up to ``tries`` times."""
+def attempt(action, check, what: str, tries: int = 5, timeout: float = TRY_DEADLINE) -> None:
+    """Do a GUI action until its effect shows on the bus. A click can land beside its element (the
+    panel re-lays out while the mouse moves) and on a loaded machine the control node can refuse a
+    command while the robot's sensor frames are late (``robot_link`` lost; the page shows that
+    refusal), so an action is retried up to ``tries`` times, each after ``timeout`` s (stretched by
+    the load): a command that arrives takes effect on the bus within a second. Every action here
+    is idempotent or moves further in the checked direction, so a late effect is never a wrong one."""
     for i in range(tries):
         action()
         if poll(check, timeout):
@@ -358,9 +367,10 @@ def set_vector(page, text: str, values) -> None:
 def open_page(browser, url: str, camera: tuple | None = None, view=VIEW):
     page = browser.new_page()
     page.set_viewport_size(view)
+    url += f"?fixedDpr={1.0 if view is README_VIEW else DPR:g}"
     if camera is not None:
         pos, look = camera
-        url += ("?initialCameraPosition=" + ",".join(f"{x:.4f}" for x in pos)
+        url += ("&initialCameraPosition=" + ",".join(f"{x:.4f}" for x in pos)
                 + "&initialCameraLookAt=" + ",".join(f"{x:.4f}" for x in look))
     page.goto(url)                  # the context's default timeout (2 min)
     page.locator('[data-node="control"][data-state="up"]').wait_for()
@@ -490,7 +500,7 @@ def test_browser_teleoperation_end_to_end(chromium, tmp_path):
 
                 # 2. a real drag on the gizmo's world +x arrow (from wherever the target is now),
                 # grabbed a little further along the arrow on a retry
-                drags = iter(enumerate((0.12, 0.10, 0.14)))
+                drags = iter(enumerate((0.12, 0.10, 0.14, 0.11, 0.13)))
 
                 def drag():
                     i, along = next(drags)
@@ -528,7 +538,7 @@ def test_browser_teleoperation_end_to_end(chromium, tmp_path):
                 # 5. the push slider: a click on its track at ~40 N of 10..150 N
                 row = label_row(page, "left hand push (N)")
                 value_box = row.locator("input[type=text]")
-                tries = iter(range(3))
+                tries = iter(range(5))
 
                 def click_slider():
                     row.evaluate("e => e.scrollIntoView({block: 'center'})")     # (see click_at)
@@ -551,7 +561,7 @@ def test_browser_teleoperation_end_to_end(chromium, tmp_path):
                 # a refused command is shown with the field it names: a push on the free right hand
                 row_r = label_row(page, "right hand push (N)")
                 refused = page.locator('[data-testid="last-reply"][data-ok="false"][data-field^="push"]')
-                fracs = iter((0.3, 0.4, 0.5))
+                fracs = iter((0.3, 0.4, 0.5, 0.35, 0.45))
 
                 def click_right():
                     row_r.evaluate("e => e.scrollIntoView({block: 'center'})")
