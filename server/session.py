@@ -27,6 +27,7 @@ from server.pipeline import CommandDispatcher, KinematicPlant, Pipeline, TickOut
 from server.scenario import RobotInfo, Scenario
 
 MAX_LISTED = 20       # solver failures listed individually (the count is always complete)
+MAX_LOGGED = 100_000  # live commands kept per epoch for its scenario (later ones are counted, not kept)
 
 LogSink = Callable[[str, str, float], None]     # (level, text, t)
 
@@ -61,6 +62,10 @@ class ControlSession:
         self.phase_changes: list[dict] = []
         self.keep_phase_changes = True      # the live node keeps none (it runs for days)
         self._phases = {n: s.phase for n, s in self.retargeter.contacts.items()}
+        self.command_log: list[Event] = []      # live commands applied since the reset, ``at`` = control time
+        self.commands_dropped = 0               # beyond MAX_LOGGED
+        self._unstamped: list[Event] = []       # applied since the last tick: stamped with that tick's time
+        self.start_mode = self.mode             # the controller mode at the reset (the scenario's ``controller``)
 
     @property
     def mode(self) -> str:
@@ -77,6 +82,8 @@ class ControlSession:
         self.commands = CommandDispatcher(self.scenario, self.retargeter, self.pipeline, self.plant)
         self._phases = {n: s.phase for n, s in self.retargeter.contacts.items()}
         self.fault = False
+        self.command_log, self._unstamped, self.commands_dropped = [], [], 0
+        self.start_mode = self.mode
 
     # --- commands ----------------------------------------------------------------------------
     def apply_due(self, t: float) -> list[tuple[int, object, str | None]]:
@@ -118,11 +125,43 @@ class ControlSession:
             raise
         except CommandError as err:
             raise CommandRejected(err.field, err.message, "refused") from None
+        self.log_command(cmd)
+
+    def log_command(self, cmd) -> None:
+        """Keep an accepted live command for :meth:`as_scenario`; it is stamped with the control
+        time of the next tick (the first one that sees it: a scenario event with that ``at`` is
+        applied at the same tick of a lockstep replay). Called when a command arrives, never per tick."""
+        from server.nodes.commands import as_event
+
+        event = as_event(cmd)
+        if cmd.type == "velocity":      # a live twist's default life is the command's, not the event model's
+            event = event.model_copy(update={"velocity": event.velocity.model_copy(update={"duration": cmd.duration})})
+        self._unstamped.append(event)
+
+    def _stamp(self, t: float) -> None:
+        for event in self._unstamped:
+            if len(self.command_log) < MAX_LOGGED:
+                self.command_log.append(event.model_copy(update={"at": round(t, 6)}))
+            else:
+                self.commands_dropped += 1
+        self._unstamped.clear()
+
+    def as_scenario(self, name: str, duration: float, description: str = "") -> Scenario:
+        """The scenario of this session since its reset: the current scenario's robot, world, model
+        error, gains and initial state, the controller mode at the reset, its own (timeline) events
+        and the logged live commands at their control times, ``duration`` s long."""
+        keep = [e for e in self.scenario.events if e.at <= duration + 1e-9]
+        events = sorted(keep + self.command_log, key=lambda e: e.at)    # stable: equal times keep their order
+        return self.scenario.model_copy(update={
+            "name": name, "description": description, "duration": max(duration, 1e-3),
+            "controller": self.start_mode, "events": events})
 
     # --- one tick ----------------------------------------------------------------------------
     def step(self, measurement, t: float) -> TickOutput:
         """One control tick on ``measurement`` (None without physics); ``t`` (s) is the time of the
         state it produces, for the logs. Tracks faults and contact phases."""
+        if self._unstamped:
+            self._stamp(t)
         out = self.pipeline.step(measurement)
         self.last = out
         failed = not (out.controller_ok and out.report.ok)

@@ -121,7 +121,8 @@ class ControlNode(CommandService, StatePublisher):
                           smp.payload.to_bytes()))]
         self._servers = [serve_queries(s, self.keys.control_command, self._command, "control commands"),
                          serve_queries(s, f"{self.keys.prefix}/control/stats", self._stats_query, "stats"),
-                         serve_queries(s, self.keys.control_info, lambda q: self.control_info, "control info")]
+                         serve_queries(s, self.keys.control_info, lambda q: self.control_info, "control info"),
+                         serve_queries(s, self.keys.control_scenario, self.session_scenario, "session scenario")]
 
     # --- (re)initialisation ---------------------------------------------------------------------
     def _initialise(self, epoch: int) -> bool:

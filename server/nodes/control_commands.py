@@ -66,7 +66,10 @@ class CommandService:
             return self._queue_motion(cmd)
         if cmd.type == "disturbance":
             check_rules(cmd, self.info, set())            # the robot's bounds (server.command_bounds)
-            return self._forward(self.keys.robot_request, cmd, "disturbance", "the robot node did not answer")
+            result = self._forward(self.keys.robot_request, cmd, "disturbance", "the robot node did not answer")
+            with self.lock:
+                self.session.log_command(cmd)             # applied by the robot node on receipt: ≈ the next tick
+            return result
         with self.lock:
             self.session.command(cmd, self.control_time())
             self._event("INFO", f"command: {describe(cmd)}")
@@ -132,6 +135,38 @@ class CommandService:
             if scenario.controller in LIVE_MODES:
                 self.session.pipeline.control.set_mode(scenario.controller)
         return result
+
+    def session_scenario(self, query=None) -> dict:
+        """``P/control/scenario`` (payload ``{"name": NAME}``, optional): this epoch's session as a scenario (the scenario's
+        world, initial state and events, plus every accepted operator command at the control time
+        of the tick that first applied it), ``duration`` = the control time now; validated with the
+        scenario loader's checks (:func:`server.scenario.parse_yaml`) before it is answered."""
+        from server.scenario import ScenarioError, parse_yaml
+
+        from server.bus import query_json
+
+        try:
+            obj = query_json(query) if query is not None else None
+        except ValueError as exc:
+            return error_reply("", f"not JSON: {exc}")
+        name = obj.get("name") if isinstance(obj, dict) else None
+        if not isinstance(name, str) or not name.strip():
+            name = "live"
+        with self.lock:
+            if self.epoch is None:
+                return error_reply("robot_link", "no robot epoch yet: nothing to replay", "unavailable")
+            scn = self.session.as_scenario(
+                name, self.control_time(),
+                f"Live session of robot epoch {self.epoch}: {len(self.session.command_log)} operator commands "
+                f"at their control times (seiko run; replay with seiko scenario run).")
+            epoch, t_init, dropped = self.epoch, self.t_init, self.session.commands_dropped
+        text = scn.to_yaml()
+        try:
+            parse_yaml(text, self.info)
+        except ScenarioError as exc:
+            return error_reply("scenario", f"the session is not a valid scenario: {exc}", "refused")
+        return ok_reply("scenario", {"epoch": epoch, "time_offset": t_init, "duration": scn.duration,
+                                     "events": len(scn.events), "dropped": dropped, "yaml": text})
 
     def stats(self, last: int | None = None) -> dict:
         """``P/control/stats[?last=N]``: timing over the last N ticks (default 60 s of them, ms) and counters."""

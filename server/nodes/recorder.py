@@ -97,6 +97,7 @@ class LiveRecorder:
         self.across_resets = across_resets
         self.epoch, self.offset = None, 0.0
         self._last_t = -1.0                           # s on the recording's timeline
+        self.scenario_reply: dict | None = None       # the control node's last P/control/scenario answer
 
     def log_state(self, msg: dict) -> None:
         """Log one state message; :class:`BadMessage` (nothing logged) when it is malformed."""
@@ -241,8 +242,34 @@ class RecorderNode:
             return error_reply("recording.action", "not recording", "refused", "recording")
         rec.recorder.close()
         rrd_files.mark_closed(rec.path)
+        scenario = self.write_scenario(rec)
         self._publish_status()
-        return ok_reply("recording", {**rec.describe(), "bytes": rec.path.stat().st_size})
+        return ok_reply("recording", {**rec.describe(), "bytes": rec.path.stat().st_size, "scenario": scenario})
+
+    # --- the session as a scenario ----------------------------------------------------------------
+    def ask_scenario(self, rec: LiveRecorder, timeout: float) -> None:
+        """Ask the control node for its session scenario (``P/control/scenario``); keep the answer
+        when it is of the recording's robot epoch."""
+        reply = self.bus.request(self.keys.control_scenario, {"name": rec.name}, timeout=timeout)
+        if reply and reply.get("ok") and (rec.epoch is None or reply["result"].get("epoch") == rec.epoch):
+            rec.scenario_reply = reply["result"]
+
+    def write_scenario(self, rec: LiveRecorder, timeout: float = 3.0) -> str | None:
+        """``<name>.yaml`` beside the recording's ``.rrd``: the control node's session scenario now
+        (else the last one it answered while recording, e.g. at a shutdown where the control node
+        went first). Returns its path, or None (reported on stderr) when there is none."""
+        try:
+            self.ask_scenario(rec, timeout)
+        except zenoh.ZError:
+            pass
+        if rec.scenario_reply is None:
+            say("recorder", f"{rec.path.name}: no session scenario from the control node; no .yaml written")
+            return None
+        path = rec.path.with_suffix(".yaml")
+        tmp = path.with_name(f".{path.name}.tmp")
+        tmp.write_text(rec.scenario_reply["yaml"], encoding="utf-8")
+        tmp.replace(path)
+        return str(path)
 
     def status(self) -> dict | None:
         rec = self.active
@@ -290,6 +317,12 @@ class RecorderNode:
                 with self.lock:
                     if self.active is not None:
                         self.active.recorder.flush()
+                rec = self.active
+                if rec is not None:                       # the session scenario so far, for a stop without control
+                    try:
+                        self.ask_scenario(rec, 0.5)
+                    except zenoh.ZError:
+                        return
             if time.monotonic() >= next_status:
                 next_status = time.monotonic() + 1.0
                 try:
@@ -302,6 +335,7 @@ class RecorderNode:
                     rec.recorder.close()
                     if rec.path is not None:
                         rrd_files.mark_closed(rec.path)
+                        self.write_scenario(rec, timeout=1.0)
             self.active = None
 
 
