@@ -226,6 +226,7 @@ class ControlState(DesiredState):
     mode: str
     time: float | None                           # s, robot time of the last sensor frame
     control_time: float                          # s since the last (re)initialisation
+    pipeline_time: float = 0.0                   # s, robot.dt × ticks run since it (≤ control_time: skipped frames)
     robot_link: Literal["ok", "lost"]
     robot_link_reason: str | None
     epoch: int | None

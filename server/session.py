@@ -66,6 +66,7 @@ class ControlSession:
         self.commands_dropped = 0               # beyond MAX_LOGGED
         self._unstamped: list[Event] = []       # applied since the last tick: stamped with that tick's time
         self.start_mode = self.mode             # the controller mode at the reset (the scenario's ``controller``)
+        self.steps = 0                          # ticks run since the reset
 
     @property
     def mode(self) -> str:
@@ -83,6 +84,7 @@ class ControlSession:
         self._phases = {n: s.phase for n, s in self.retargeter.contacts.items()}
         self.fault = False
         self.command_log, self._unstamped, self.commands_dropped = [], [], 0
+        self.steps = 0
         self.start_mode = self.mode
 
     # --- commands ----------------------------------------------------------------------------
@@ -127,10 +129,18 @@ class ControlSession:
             raise CommandRejected(err.field, err.message, "refused") from None
         self.log_command(cmd)
 
+    @property
+    def pipeline_time(self) -> float:
+        """s: ``robot.dt`` × the ticks run since the reset — the time of the tick about to run on the
+        lockstep runner's clock (``t_k = k·dt``). Live it is the control time less the frames the
+        node skipped (a late tick skips to the newest frame; the desired motion does not advance)."""
+        return self.steps * self.robot.dt
+
     def log_command(self, cmd) -> None:
-        """Keep an accepted live command for :meth:`as_scenario`; it is stamped with the control
-        time of the next tick (the first one that sees it: a scenario event with that ``at`` is
-        applied at the same tick of a lockstep replay). Called when a command arrives, never per tick."""
+        """Keep an accepted live command for :meth:`as_scenario`; it is stamped with the
+        :attr:`pipeline_time` of the next tick (the first one that sees it), so that a lockstep
+        replay applies it before the same tick k, on the same desired motion however many frames the
+        live node skipped. Called when a command arrives, never per tick."""
         from server.nodes.commands import as_event
 
         event = as_event(cmd)
@@ -161,7 +171,8 @@ class ControlSession:
         """One control tick on ``measurement`` (None without physics); ``t`` (s) is the time of the
         state it produces, for the logs. Tracks faults and contact phases."""
         if self._unstamped:
-            self._stamp(t)
+            self._stamp(self.pipeline_time)
+        self.steps += 1
         out = self.pipeline.step(measurement)
         self.last = out
         failed = not (out.controller_ok and out.report.ok)

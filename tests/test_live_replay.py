@@ -4,10 +4,11 @@ their control times; stopping the recording writes ``NAME.yaml`` beside ``NAME.r
 with the scenario loader and, replayed in lockstep (:class:`server.runner.ScenarioRunner`, MuJoCo),
 gives the live recording's desired wrenches within 1 N and targets within 1 mm at matching times.
 
-Time alignment: the live recording's ``sim_time`` is robot time; control time = robot time −
-``time_offset`` (the robot time of the epoch's first frame, in the scenario reply). A live state is
-the one after the tick at control time t; the lockstep runner logs the state after its tick at t
-with time t + dt. So replay time = live time − time_offset + dt.
+Time alignment: the events are at the control node's pipeline time (``robot.dt`` × ticks run since
+the epoch began: a loaded machine makes the live node skip frames, during which the desired motion
+does not advance). A live state carries the pipeline time k·dt after k ticks (recorded as
+``timing/pipeline_time``); the lockstep runner logs the state after its k-th tick at k·dt: the same
+time. The session is paced on the pipeline time too, so it is the same session on any load.
 """
 
 from __future__ import annotations
@@ -29,8 +30,9 @@ TARGET_TOL_M = 1e-3     # m, effector targets, replay vs live
 PUSH_N = 480.0          # N on the left sole (of ≈ 854 N carried by both): a weight shift the feet can take
 
 
-def _wait_control_time(bus, stack, t: float) -> dict:
-    return stack.wait_state(bus, lambda s: (s.get("control_time") or 0.0) >= t, timeout=30)
+def _wait_pipeline_time(bus, stack, t: float) -> dict:
+    """The first state whose pipeline has run ``t`` s of ticks (the same session on any load)."""
+    return stack.wait_state(bus, lambda s: s.get("pipeline_time", 0.0) >= t, timeout=30)
 
 
 def test_a_live_session_replays_in_lockstep_from_its_yaml(shared_stack, robot, tmp_path):
@@ -42,17 +44,18 @@ def test_a_live_session_replays_in_lockstep_from_its_yaml(shared_stack, robot, t
                               and s["robot_link"] == "ok", timeout=60)
         status, reply = http(port, "POST", "/api/recording/start", {"name": "replay_me"})
         assert status == 200, reply
-        t0 = state["control_time"]
+        t0 = state["pipeline_time"]
         steps = [("POST", "/api/targets/left_hand", {"delta": [0.04, 0.0, 0.03], "speed": 0.1}),   # reach
                  ("POST", "/api/contacts/left_hand", {"enabled": True, "normal": [-1.0, 0.0, 0.0]}),  # contact
                  ("POST", "/api/push/left_foot", {"normal_force": PUSH_N}),                           # push
                  ("POST", "/api/push/left_foot", {"normal_force": None}),                             # stop it
                  ("POST", "/api/contacts/left_hand", {"enabled": False})]                             # release
+        at = (0.3, 1.0, 1.5, 2.0, 2.5)      # s after t0: the 5 cm reach (0.5 s at 0.1 m/s) ends before the contact
         for i, (method, path, body) in enumerate(steps):
-            _wait_control_time(bus, st, t0 + 0.5 * (i + 1))
+            _wait_pipeline_time(bus, st, t0 + at[i])
             status, reply = http(port, method, path, body)
             assert status == 200, (path, reply)
-        _wait_control_time(bus, st, t0 + 3.5)
+        _wait_pipeline_time(bus, st, t0 + 3.0)
         status, reply = http(port, "POST", "/api/recording/stop")
         assert status == 200, reply
         assert settled(st.wait_state(bus)), "the live robot is not standing after the session"
@@ -63,8 +66,6 @@ def test_a_live_session_replays_in_lockstep_from_its_yaml(shared_stack, robot, t
     scenario = load_scenario(yaml_path, robot=robot.name)       # the loader's checks pass
     kinds = [e.kind for e in scenario.events]
     assert kinds[-5:] == ["move", "contact", "push", "push", "contact"], kinds
-    with st.client() as bus:
-        offset = bus.request(bus.keys.control_scenario, {"name": "x"}, timeout=5)["result"]["time_offset"]
 
     replay_rrd = tmp_path / "replay.rrd"
     ScenarioRunner(scenario, robot=robot, record_path=replay_rrd, meshes=False).run()
@@ -73,21 +74,33 @@ def test_a_live_session_replays_in_lockstep_from_its_yaml(shared_stack, robot, t
     with RecordingReader(replay_rrd) as rec:
         replay = rec.dataframe()
 
-    dt = robot.dt
+    t_pt, v_pt = column(live, "/timing/pipeline_time")
+    assert np.all(np.diff(v_pt[:, 0]) >= 0)
+
+    def pipeline_time(t):
+        return v_pt[np.searchsorted(t_pt, t), 0]
     worst = {}
     for entity, tol in ([(f"/contacts/{n}/force/desired", WRENCH_TOL_N) for n in (*FEET, "left_hand")]
                         + [("/effectors/left_hand/position/target", TARGET_TOL_M),
                            ("/effectors/right_hand/position/target", TARGET_TOL_M)]):
         t_live, v_live = column(live, entity)
         t_rep, v_rep = column(replay, entity)
-        t_live = t_live - offset + dt                              # on the replay's timeline
+        t_live = pipeline_time(t_live)                             # on the replay's timeline
         keep = t_live <= t_rep[-1] + 1e-9
         idx = np.clip(np.searchsorted(t_rep, t_live[keep] - 1e-6), 0, len(t_rep) - 1)
         assert np.all(np.abs(t_rep[idx] - t_live[keep]) < 1e-4), f"{entity}: times do not match"
         diff = np.abs(v_rep[idx] - v_live[keep]).max()
         worst[entity] = diff
+        err = np.abs(v_rep[idx] - v_live[keep]).max(axis=1)
+        for k in np.argsort(err)[-3:]:
+            print(f"   t={t_live[keep][k]:.3f} err={err[k]:.3g} live={v_live[keep][k]} replay={v_rep[idx][k]}")
+        print("   err by 0.25 s:", [f"{err[(t_live[keep] >= a) & (t_live[keep] < a + 0.25)].max(initial=0):.2f}"
+                                 for a in np.arange(0, t_rep[-1], 0.25)])
         print(f"{entity}: {keep.sum()} samples, max |replay − live| = {diff:.4g}")
+    for entity, diff in worst.items():
+        tol = WRENCH_TOL_N if 'force' in entity else TARGET_TOL_M
         assert diff < tol, (entity, diff, tol)
     # the session did something: the push moved the left sole's desired force by > 50 N
     _, f_left = column(live, "/contacts/left_foot/force/desired")
+    print("left_foot desired normal force range", np.ptp(f_left[:, 2]), "duration", scenario.duration)
     assert np.ptp(f_left[:, 2]) > 50.0, np.ptp(f_left[:, 2])

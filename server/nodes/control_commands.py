@@ -139,11 +139,10 @@ class CommandService:
     def session_scenario(self, query=None) -> dict:
         """``P/control/scenario`` (payload ``{"name": NAME}``, optional): this epoch's session as a scenario (the scenario's
         world, initial state and events, plus every accepted operator command at the control time
-        of the tick that first applied it), ``duration`` = the control time now; validated with the
+        on the pipeline's clock: :attr:`server.session.ControlSession.pipeline_time` of the tick that
+        first applied it), ``duration`` = that clock now; validated with the
         scenario loader's checks (:func:`server.scenario.parse_yaml`) before it is answered."""
         from server.scenario import ScenarioError, parse_yaml
-
-        from server.bus import query_json
 
         try:
             obj = query_json(query) if query is not None else None
@@ -156,7 +155,7 @@ class CommandService:
             if self.epoch is None:
                 return error_reply("robot_link", "no robot epoch yet: nothing to replay", "unavailable")
             scn = self.session.as_scenario(
-                name, self.control_time(),
+                name, self.session.pipeline_time,
                 f"Live session of robot epoch {self.epoch}: {len(self.session.command_log)} operator commands "
                 f"at their control times (seiko run; replay with seiko scenario run).")
             epoch, t_init, dropped = self.epoch, self.t_init, self.session.commands_dropped
@@ -165,7 +164,7 @@ class CommandService:
             parse_yaml(text, self.info)
         except ScenarioError as exc:
             return error_reply("scenario", f"the session is not a valid scenario: {exc}", "refused")
-        return ok_reply("scenario", {"epoch": epoch, "time_offset": t_init, "duration": scn.duration,
+        return ok_reply("scenario", {"epoch": epoch, "robot_time_at_start": t_init, "duration": scn.duration,
                                      "events": len(scn.events), "dropped": dropped, "yaml": text})
 
     def stats(self, last: int | None = None) -> dict:

@@ -58,7 +58,8 @@ class StatePublisher:
             snap = snapshot(self.pipeline, self._measured(), self.m.joint_positions if self.epoch else None,
                             self.m.joint_torques if self.epoch else None, self.m.imu_quaternion if self.epoch else None)
             solver = self.solver()
-            extra = {"time": self.sensor_time, "control_time": self.control_time(), "robot_link": self.link,
+            extra = {"time": self.sensor_time, "control_time": self.control_time(),
+                     "pipeline_time": self.session.pipeline_time, "robot_link": self.link,
                      "robot_link_reason": self.link_reason, "epoch": self.epoch, "scenario": self.scenario.name,
                      "fell": self.fell}
         robot = self._json(self.robot_status, 1.0)

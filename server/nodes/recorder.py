@@ -129,6 +129,7 @@ class LiveRecorder:
             self.recorder.scalars(contact_force_path(name, "measured"), t, force)
         if state.solver.tick_ms is not None:
             self.recorder.scalars("timing/tick_ms", t, state.solver.tick_ms)
+        self.recorder.scalars("timing/pipeline_time", t, state.pipeline_time)   # the session scenario's clock
         self.samples += 1
 
     def log_truth(self, msg: dict) -> None:
