@@ -24,7 +24,7 @@ import numpy as np
 
 from controller.errors import CommandError
 from server.pipeline import CommandDispatcher, KinematicPlant, Pipeline, TickOutput, describe
-from server.scenario import RobotInfo, Scenario
+from server.scenario import Event, RobotInfo, Scenario
 
 MAX_LISTED = 20       # solver failures listed individually (the count is always complete)
 MAX_LOGGED = 100_000  # live commands kept per epoch for its scenario (later ones are counted, not kept)
@@ -62,7 +62,7 @@ class ControlSession:
         self.phase_changes: list[dict] = []
         self.keep_phase_changes = True      # the live node keeps none (it runs for days)
         self._phases = {n: s.phase for n, s in self.retargeter.contacts.items()}
-        self.command_log: list[Event] = []      # live commands applied since the reset, ``at`` = control time
+        self.command_log: list[Event] = []      # live commands applied since the reset, ``at`` = pipeline_time
         self.commands_dropped = 0               # beyond MAX_LOGGED
         self._unstamped: list[Event] = []       # applied since the last tick: stamped with that tick's time
         self.start_mode = self.mode             # the controller mode at the reset (the scenario's ``controller``)

@@ -137,11 +137,11 @@ class CommandService:
         return result
 
     def session_scenario(self, query=None) -> dict:
-        """``P/control/scenario`` (payload ``{"name": NAME}``, optional): this epoch's session as a scenario (the scenario's
-        world, initial state and events, plus every accepted operator command at the control time
-        on the pipeline's clock: :attr:`server.session.ControlSession.pipeline_time` of the tick that
-        first applied it), ``duration`` = that clock now; validated with the
-        scenario loader's checks (:func:`server.scenario.parse_yaml`) before it is answered."""
+        """``P/control/scenario`` (payload ``{"name": NAME}``, optional): this epoch's session as a
+        scenario — the current scenario's robot, world, initial state and events, plus every accepted
+        operator command at the :attr:`server.session.ControlSession.pipeline_time` of the tick that
+        first applied it; ``duration`` = that clock now. Validated with the scenario loader
+        (:func:`server.scenario.parse_yaml`) before it is answered (``yaml``: the file's text)."""
         from server.scenario import ScenarioError, parse_yaml
 
         try:

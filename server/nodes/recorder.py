@@ -38,6 +38,7 @@ from server.recording import Recorder, Serve, contact_force_path
 
 DEFAULT_DIR = Path("out/recordings")
 LIVE_FLUSH_S = 0.2        # s between flushes of the served live stream (the viewer's latency)
+SCENARIO_REFRESH_S = 5.0  # s between asks for the session scenario while recording (for a stop without control)
 WARN_FIRST, WARN_EVERY = 10, 1000   # dropped messages: the first ones reported on stderr, then one in 1000
 
 
@@ -302,6 +303,7 @@ class RecorderNode:
 
     def run(self, stop: threading.Event) -> None:
         next_status = next_flush = 0.0
+        next_scenario = time.monotonic() + SCENARIO_REFRESH_S
         next_file_flush = time.monotonic() + rrd_files.FLUSH_S
         while not stop.is_set():
             if not self.inbox:
@@ -318,12 +320,13 @@ class RecorderNode:
                 with self.lock:
                     if self.active is not None:
                         self.active.recorder.flush()
-                rec = self.active
-                if rec is not None:                       # the session scenario so far, for a stop without control
-                    try:
-                        self.ask_scenario(rec, 0.5)
-                    except zenoh.ZError:
-                        return
+            rec = self.active
+            if rec is not None and time.monotonic() >= next_scenario:   # for a stop after the control node's
+                next_scenario = time.monotonic() + SCENARIO_REFRESH_S
+                try:
+                    self.ask_scenario(rec, 0.5)
+                except zenoh.ZError:
+                    return
             if time.monotonic() >= next_status:
                 next_status = time.monotonic() + 1.0
                 try:
