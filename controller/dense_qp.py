@@ -40,8 +40,11 @@ SLOW_SOLVE_ITERATIONS = 100
 #: per outer step (``max_iter`` outer × ``max_iter_in`` inner): alone they allowed 1000 × 201
 #: iterations per solve, twice with the cold retry — an override of [0, 0, 1e308] N made the
 #: controller QP run 402 000 iterations per tick (12–55 s on this machine). A solve runs in chunks
-#: of outer steps that fit in what is left of the budget, warm from the chunk before.
-TICK_ITERATIONS = 1000
+#: of outer steps that fit in what is left of the budget, warm from the chunk before. At 20 000 a
+#: chunk is 99 outer steps, which no solve of the shipped scenarios reaches, so they solve in one
+#: call as without a budget; at 1000 (4 outer steps a chunk) inconsistent_reference failed 172
+#: solves and lockstep runs slowed 1.5-3x (RTF 1.23 against 1.87 there).
+TICK_ITERATIONS = 20000
 #: problem data (costs, matrices; bounds apart from ±inf) above this magnitude are refused like
 #: non-finite data: no double-precision solve to eps_abs ~1e-7 exists at that scale
 DATA_LIMIT = 1e15
