@@ -246,6 +246,11 @@ def pytest_collection_modifyitems(config, items):
     if on_stack:
         first = next(i for i, it in enumerate(items) if it.path in on_stack)
         block = [it for it in items if it.path in on_stack]
+        # the modules that kill nodes (``own_stack``) after every other user of the shared stack, so
+        # that ``own_stack`` takes the shared one instead of starting a second stack beside it (two
+        # stacks on 2 cores starved each other: test_live's robot-loss check saw 546 of 1500 commands)
+        killers = {it.path for it in block if "own_stack" in it.fixturenames}
+        block.sort(key=lambda it: it.path in killers)
         rest = [it for it in items if it.path not in on_stack]
         items[:] = rest[:first] + block + rest[first:]
     if not hasattr(config, "workerinput"):           # only in an xdist worker (where -n reads as None)

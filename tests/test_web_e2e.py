@@ -577,7 +577,8 @@ def test_browser_teleoperation_end_to_end(chromium, tmp_path):
                 other.locator('[data-effector="left_hand"][data-phase="enabled"]').wait_for()
                 assert bus.contact("left_hand").get("phase") == "enabled"
                 assert (bus.contact("left_hand").get("force_desired") or [0, 0, 0])[2] > 15.0
-                arrange_readme_view(other)
+                if UPDATE_UI_PNG:        # the README's layout (cosmetic: its waits cost up to a minute)
+                    arrange_readme_view(other)
                 shot = ARTIFACTS / "web_e2e_ui.png"
                 wait_rendered(other, shot, "the second browser's rendered UI", style=README_STYLE)
                 if UPDATE_UI_PNG:
