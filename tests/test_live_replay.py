@@ -1,5 +1,5 @@
-"""A live session becomes a scenario (issue 15, item 10): commands sent through the HTTP API of the
-shared live stack (real robot, control, recorder and API processes) are logged by the control node at
+"""A live session becomes a scenario (issue 15, item 10): commands sent through the HTTP API of a
+live stack of its own (real robot, control, recorder and API processes) are logged by the control node at
 their control times; stopping the recording writes ``NAME.yaml`` beside ``NAME.rrd``; that file loads
 with the scenario loader and, replayed in lockstep (:class:`server.runner.ScenarioRunner`, MuJoCo),
 gives the live recording's desired wrenches within 1 N and targets within 1 mm at matching times.
@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import FEET, RERUN_ONCE, settled
+from conftest import FEET, RERUN_ONCE, settled, start_stack
 from test_api import http
 from test_recording import column
 
@@ -39,8 +39,18 @@ def _wait_pipeline_time(bus, stack, t: float) -> dict:
     return stack.wait_state(bus, lambda s: s.get("pipeline_time", 0.0) >= t, timeout=30)
 
 
-def test_a_live_session_replays_in_lockstep_from_its_yaml(shared_stack, robot, tmp_path):
-    st, port = shared_stack, shared_stack.api_port
+@pytest.fixture(scope="module")
+def replay_stack(tmp_path_factory):
+    """Its own stack, not the shared one: a module after test_live that used the shared stack kept it
+    running while test_live's node-killing tests started a second one, and on 2 cores the two
+    stacks starved each other (test_live's robot-loss check failed in the suite, passed alone)."""
+    st = start_stack(tmp_path_factory, "replay")
+    yield st
+    st.close()
+
+
+def test_a_live_session_replays_in_lockstep_from_its_yaml(replay_stack, robot, tmp_path):
+    st, port = replay_stack, replay_stack.api_port
     with st.client() as bus:
         epoch = st.wait_state(bus)["epoch"]          # a fresh epoch: the replay is as short as the session
         assert http(port, "POST", "/api/scenario", {})[0] == 200
