@@ -74,13 +74,7 @@ class RobotInfo:
         ``robot`` if the model cannot be loaded."""
         if self.limits is not None:
             return self.limits
-        if self.config is None:
-            raise ScenarioError([("robot", f"no command bounds known for robot {self.name!r}")])
-        path = self.config.resolve()
-        try:
-            return _config_robot(str(path), path.stat().st_mtime_ns)[1]
-        except (RobotConfigError, OSError, KeyError) as exc:
-            raise ScenarioError([("robot", f"cannot load the robot model of {str(self.config)!r}: {exc}")]) from None
+        return self._from_model("command bounds")[1]
 
     @cached_property
     def joint_limits(self) -> dict[str, tuple[float, float]]:
@@ -89,11 +83,17 @@ class RobotInfo:
         cannot be loaded."""
         if self.joints is not None:
             return self.joints
+        return dict(self._from_model("joint limits")[0])   # a copy of the cached one
+
+    def _from_model(self, what: str) -> tuple:
+        """``(joint limits, command bounds)`` of the robot model of ``config`` (cached per file
+        version). Raises :class:`ScenarioError` on ``robot`` naming ``what`` is unknown or why the
+        model cannot be loaded."""
         if self.config is None:
-            raise ScenarioError([("robot", f"no joint limits known for robot {self.name!r}")])
+            raise ScenarioError([("robot", f"no {what} known for robot {self.name!r}")])
         path = self.config.resolve()
         try:
-            return dict(_config_robot(str(path), path.stat().st_mtime_ns)[0])   # a copy of the cached one
+            return _config_robot(str(path), path.stat().st_mtime_ns)
         except (RobotConfigError, OSError, KeyError) as exc:
             raise ScenarioError([("robot", f"cannot load the robot model of {str(self.config)!r}: {exc}")]) from None
 
