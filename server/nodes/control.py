@@ -48,6 +48,7 @@ from server.descriptions import control_info
 from server.nodes.commands import LIVE_MODES, QueuedDisturbances
 from server.nodes.control_commands import CommandService
 from server.nodes.control_publisher import StatePublisher
+from server.nodes.fair_lock import FairLock
 from server.nodes.state import Timing
 from server.protocol import (
     COMMAND_MAGIC,
@@ -85,7 +86,7 @@ class ControlNode(CommandService, StatePublisher):
         self.info = self.session.info
         self.pipeline = self.session.pipeline.control    # controller.pipeline.ControlPipeline
         self.session.reset(initial_posture(robot, self.scenario))
-        self.lock = threading.RLock()
+        self.lock = FairLock()                      # commands and the state publisher are not starved by the loop
         self.pending, self._pending_lock = {}, threading.Lock()   # coalesced moves (control_commands.py)
         self.layout = SensorLayout.from_robot(robot)
         self.frame = FrameWriter(COMMAND_MAGIC, robot.n)

@@ -33,6 +33,7 @@ from server.bus import Bus, query_json, serve_queries
 from server.live import say
 from server.messages import ControlState, vector
 from server.nodes.commands import RECORDING_NAME
+from server.nodes.fair_lock import FairLock
 from server.protocol import PROTOCOL, STATE_RATE_HZ, RecorderStatus, check_protocol, error_reply, ok_reply
 from server.recording import Recorder, Serve, contact_force_path
 
@@ -156,7 +157,7 @@ class RecorderNode:
         self.meshes = meshes
         self.active: LiveRecorder | None = None
         self.live: LiveRecorder | None = None
-        self.lock = threading.Lock()
+        self.lock = FairLock()                     # a start/stop request is not starved by the logging loop
         self.inbox: deque = deque(maxlen=2000)
         self.bad_messages = 0                      # bus messages dropped as malformed (see _log)
         self.changed = threading.Event()
