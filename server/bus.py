@@ -112,16 +112,27 @@ class Latest:
 
 
 class Bus:
-    """One node's Zenoh session, its liveliness token ``P/alive/<node>`` and small helpers."""
+    """One node's Zenoh session, its liveliness token ``P/alive/<node>`` and small helpers.
+
+    ``announce=False``: no token until :meth:`announce`, which a node calls once its subscribers and
+    queryables are declared — a client that saw ``P/alive/<node>`` then finds its queryables (the
+    recorder announced before it served: a ``start`` request right after got no answer at all)."""
 
     def __init__(self, node: str, prefix: str = DEFAULT_PREFIX, *, listen=None, connect=None,
-                 config_file=None, timeout: float = 10.0):
+                 config_file=None, timeout: float = 10.0, announce: bool = True):
         self.node = node
         self.keys = Keys(prefix)
         self.session = open_session(listen=listen, connect=connect, config_file=config_file, timeout=timeout)
-        self.token = self.session.liveliness().declare_token(self.keys.alive(node)) if node else None
+        self.token = None
+        if announce:
+            self.announce()
         self.client_id = f"{node or 'client'}:{self.session.zid()}"   # its name to rate limits (rate_limit.py)
         self._closed = False
+
+    def announce(self) -> None:
+        """Declare the liveliness token ``P/alive/<node>`` (once; nothing for an anonymous client)."""
+        if self.node and self.token is None:
+            self.token = self.session.liveliness().declare_token(self.keys.alive(self.node))
 
     # --- publishing -----------------------------------------------------------------------
     def json_publisher(self, key: str):
@@ -204,8 +215,10 @@ def add_bus_arguments(p) -> None:
 
 
 def bus_from_args(node: str, args, timeout: float = 10.0) -> Bus:
+    """A node's bus from its command line, not announced yet (the node calls :meth:`Bus.announce`
+    once it serves)."""
     return Bus(node, args.prefix, listen=args.listen, connect=args.connect, config_file=args.zenoh_config,
-               timeout=timeout)
+               timeout=timeout, announce=False)
 
 
 def serve_queries(session: zenoh.Session, key: str, handler, name: str = "") -> threading.Thread:

@@ -148,6 +148,7 @@ def cmd_robot(args) -> int:
     priority, stop, robot, scenario, bus = _loop_node("robot", args)
     node = RobotNode(bus, robot, scenario, command_wait=args.command_wait * 1e-3)
     node.expert = not args.no_expert
+    bus.announce()
     say("robot", f"simulating {robot.name} at {1 / robot.dt:.0f} Hz (epoch {node.epoch}, "
                  f"scenario {scenario.name if scenario else None}, {priority})")
     try:
@@ -165,6 +166,7 @@ def cmd_control(args) -> int:
     priority, stop, robot, scenario, bus = _loop_node("control", args)
     node = ControlNode(bus, robot, mode=args.controller, scenario=scenario)
     node.expert = not args.no_expert
+    bus.announce()
     say("control", f"{args.controller} controller waiting for {bus.keys.robot_sensors} ({priority})")
     try:
         node.run(stop)                              # closes the bus
@@ -197,6 +199,7 @@ def cmd_recorder(args) -> int:
     node.recover()                                   # recordings a killed recorder left unfinished
     if args.record is not None:                      # after a restart: <stem>-<k>.rrd, never over the old file
         node.active = node.open_file(args.record)
+    bus.announce()
     say("recorder", f"recordings in {args.recordings_dir}/ (warm-up {warm:.1f} s)"
         + (f", recording to {node.active.path}" if node.active else ""))
     try:
@@ -234,6 +237,7 @@ def cmd_api(args) -> int:
     bus = bus_from_args("api", args)
     app = create_app(Bridge(bus), robot=RobotInfo.from_config(robot_name(args)), token=token,
                      recordings_dir=args.recordings_dir)
+    bus.announce()
     say("api", f"http://{args.host}:{args.port}/api (OpenAPI: http://{args.host}:{args.port}/docs)"
                + (", every request needs the token" if token else ""))
     try:

@@ -26,7 +26,11 @@ import pytest
 from server.nodes.harness import LocalStack, free_port
 
 pytestmark = pytest.mark.timeout(400)
-SEED, EXAMPLES, BUDGET_S = 15, 20, 40
+# A fixed number of cases per operation, not a time budget: ``--max-time`` repeats fuzzing until the
+# time is spent, so the count measured the machine (369 cases on a quiet fast one, 157 on a slow one,
+# 18 in a loaded CI run that then fuzzed 6 of the 15 operations). 10 per operation: 117 cases, every
+# operation. Hypothesis's ``too_slow`` health check is a CPU-time check: off, for the same reason.
+SEED, EXAMPLES, BUDGET_S = 15, 10, 280
 TOKEN = "contract-" + uuid.uuid4().hex
 CHECKS = ("status_code_conformance,content_type_conformance,response_headers_conformance,"
           "response_schema_conformance,negative_data_rejection,missing_required_header,unsupported_method,ignored_auth,"
@@ -60,15 +64,15 @@ def test_schemathesis_finds_no_difference_between_the_document_and_the_api(live_
     t0 = time.monotonic()
     url = f"http://127.0.0.1:{port}/openapi.json"
     run = subprocess.run([st_cli, "run", url, "-H", f"Authorization: Bearer {TOKEN}",
-                          "--checks", CHECKS, "--phases", "examples,fuzzing", "-n", str(EXAMPLES), "--seed",
-                          str(SEED), "--max-time", str(BUDGET_S), "--workers", "1", "--warnings", "off",
+                          "--checks", CHECKS, "--phases", "examples,fuzzing", "--suppress-health-check", "too_slow",
+                          "-n", str(EXAMPLES), "--seed", str(SEED), "--workers", "1", "--warnings", "off",
                           "--output-truncate", "false", "--no-color"],
-                         capture_output=True, text=True, timeout=BUDGET_S + 120, env=env, cwd=tmp_path)
+                         capture_output=True, text=True, timeout=BUDGET_S, env=env, cwd=tmp_path)
     wall = time.monotonic() - t0
     out = run.stdout + run.stderr
     cases = re.search(r"(\d+) generated", out)
     print(out[-3000:])
     print(f"schemathesis: {cases.group(1) if cases else '?'} cases in {wall:.1f} s")
     assert run.returncode == 0, out[-8000:]
-    assert cases and 200 <= int(cases.group(1)) <= 2000, out[-2000:]
-    assert "15/15" in out or "Selected: 15" in out, out[-2000:]
+    assert cases and 110 <= int(cases.group(1)) <= 130, out[-2000:]
+    assert re.search(r"Tested: 15\b", out), out[-2000:]              # every operation fuzzed

@@ -122,3 +122,17 @@ def test_latest_slot_waits_and_times_out():
     assert slot.wait_newer(0, 0.05) is None and slot.age() == float("inf")
     threading.Timer(0.05, slot.put, args=("v",)).start()
     assert slot.wait_newer(0, 2.0) == "v" and slot.count == 1 and slot.age() < 1.0
+
+
+def test_a_node_is_announced_only_when_it_says_it_serves():
+    """``bus_from_args`` opens a node's bus unannounced: its liveliness token, which clients wait for
+    before they query it, appears at :meth:`Bus.announce`, after its queryables are declared."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    with Bus("bus", "t", listen=[endpoint]) as hub, Bus("recorder", "t", connect=[endpoint], announce=False) as node:
+        serve_queries(node.session, "t/recorder/request", lambda q: ok_reply("recording", {}))
+        time.sleep(0.3)
+        assert "recorder" not in hub.alive(timeout=1.0)
+        node.announce()
+        node.announce()                                   # once
+        wait_until("the token did not appear", lambda: "recorder" in hub.alive(timeout=1.0))
+        assert hub.request("t/recorder/request", {}, timeout=5.0)["ok"]
