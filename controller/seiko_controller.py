@@ -171,6 +171,30 @@ class SeikoController:
         rhs[6:self.nv] = self.K * delta_theta
         return np.linalg.solve(A, rhs)[self.nv:]
 
+    def static_stiffness(self) -> np.ndarray:
+        """Eigenvalues (ascending) of the flexible equilibrium's stiffness on the contact manifold.
+
+        ``H = ∂G/∂q̃`` (gravity, the contact-wrench term at λ̃ and the joint springs ``S K Sᵀ``) reduced
+        to ``Zᵀ H Z``, ``Z`` an orthonormal basis of the enabled contacts' Jacobian null space
+        (Pinocchio tangent coordinates: m and rad; symmetrised). A negative eigenvalue means the
+        posture is statically unstable on the servos at the current command: with fixed commands it
+        falls, and the wrench loop (10) is far too slow to hold it. The count of negative eigenvalues
+        does not depend on the coordinates (Sylvester's law of inertia); their size does."""
+        nv, eq = self.nv, self.eq
+        eq.update(self.q, self.wrenches, self.rotations, self.active)
+        H = eq.d_residual_dq.copy()
+        H[6:, 6:] += np.diag(self.K)
+        rows = [eq.jacobians_world[e.name][:e.size] for i, e in enumerate(self.effectors) if self.active[i]]
+        if rows:
+            J = np.vstack(rows)
+            _, s, vt = np.linalg.svd(J)
+            rank = int(np.count_nonzero(s > 1e-10 * max(s[0], 1.0)))
+            Z = vt[rank:].T
+        else:
+            Z = np.eye(nv)
+        Hr = Z.T @ H @ Z
+        return np.linalg.eigvalsh(0.5 * (Hr + Hr.T))
+
     def _contact_rows(self, A: np.ndarray, b: np.ndarray, dt: float) -> None:
         """Rows keeping enabled contacts at their frozen pose; free contacts' wrench change = 0."""
         nv, eq = self.nv, self.eq

@@ -14,12 +14,16 @@ from tests import paper_runs
 
 G = 9.81
 FEET = ("left_foot", "right_foot")
-#: N·m/rad: unitree_rl_lab UNITREE_G1_29DOF_CFG (the source cited in g1.toml); ankle pitch is the
-#: config's stated departure (300, not 40: at 40 the robot tips over on its servos)
-CITED_STIFFNESS = {"hip_pitch": 100, "hip_roll": 100, "hip_yaw": 100, "knee": 150, "ankle_pitch": 300,
-                   "ankle_roll": 40, "waist_yaw": 200, "waist_roll": 40, "waist_pitch": 40, "shoulder_pitch": 40,
-                   "shoulder_roll": 40, "shoulder_yaw": 40, "elbow": 40, "wrist_roll": 40, "wrist_pitch": 40,
-                   "wrist_yaw": 40}
+#: N·m/rad: the gains G1 users run (unitree_rl_lab UNITREE_G1_29DOF_CFG, the source cited in g1.toml)
+PUBLISHED_STIFFNESS = {"hip_pitch": 100, "hip_roll": 100, "hip_yaw": 100, "knee": 150, "ankle_pitch": 40,
+                       "ankle_roll": 40, "waist_yaw": 200, "waist_roll": 40, "waist_pitch": 40, "shoulder_pitch": 40,
+                       "shoulder_roll": 40, "shoulder_yaw": 40, "elbow": 40, "wrist_roll": 40, "wrist_pitch": 40,
+                       "wrist_yaw": 40}
+#: N·m/rad: g1.toml's stated departure on the legs and waist (a statically stable one-foot stance on
+#: the servos, test_g1_foot_lift_closed_loop); the arms keep the published gains
+DEPARTURE = {"hip_pitch": 200, "hip_roll": 200, "hip_yaw": 200, "knee": 300, "ankle_pitch": 500,
+             "ankle_roll": 500, "waist_yaw": 200, "waist_roll": 200, "waist_pitch": 200}
+CONFIGURED_STIFFNESS = {**PUBLISHED_STIFFNESS, **DEPARTURE}
 
 
 @pytest.fixture(scope="module")
@@ -35,12 +39,14 @@ def test_g1_has_29_joints_the_cited_gains_and_its_urdf_mass(g1):
     assert g1.n == 29 and g1.nv == 35
     assert g1.total_mass == pytest.approx(33.341, abs=1e-3)                        # kg, the URDF's
     for j, k in zip(g1.joint_names, g1.stiffness):
-        assert k == CITED_STIFFNESS[group(j)], j
+        assert k == CONFIGURED_STIFFNESS[group(j)], j
     talos = paper_runs.robot("talos")
     legs = [i for i, j in enumerate(talos.joint_names) if j.startswith("leg_")]
     hips_knees = [i for i, j in enumerate(g1.joint_names) if "hip" in j or "knee" in j]
     ratio = talos.stiffness[legs].max() / g1.stiffness[hips_knees]
-    assert ratio.min() == pytest.approx(33.3, abs=0.1) and ratio.max() == 50.0     # "30-50× softer"
+    assert ratio.min() == pytest.approx(16.7, abs=0.1) and ratio.max() == 25.0     # still 17-25× softer
+    published = np.array([PUBLISHED_STIFFNESS[group(j)] for j in g1.joint_names])
+    assert (g1.stiffness / published).max() == 12.5                                 # the ankles: 500 / 40
 
 
 def stl_bounds(path) -> tuple[np.ndarray, np.ndarray]:
@@ -74,6 +80,28 @@ def test_g1_default_posture_has_level_soles_on_the_floor(g1):
     for foot in FEET:
         M = data.oMf[g1.frame_ids[foot]]
         assert abs(M.translation[2]) < 1e-9 and np.allclose(M.rotation, np.eye(3), atol=1e-9)
+
+
+def test_g1_sim_servos_are_the_configured_springs(g1):
+    """The simulator's position servos are the model's K and the configured damping (no hidden gain)."""
+    from sim import Simulation
+    sim = Simulation(g1)
+    m, ids = sim.model, sim.sim_model.actuator_ids
+    np.testing.assert_array_equal(m.actuator_gainprm[ids, 0], g1.stiffness)        # N·m/rad
+    np.testing.assert_array_equal(-m.actuator_biasprm[ids, 1], g1.stiffness)
+    np.testing.assert_array_equal(-m.actuator_biasprm[ids, 2], g1.damping)          # N·m·s/rad
+
+
+@pytest.mark.parametrize("name", ["talos", "g1"])
+def test_standing_is_statically_stable_on_the_servos(name):
+    """The flexible equilibrium of the default double-support stance has a positive definite stiffness
+    on the contact manifold (SeikoController.static_stiffness; tangent coordinates m, rad). Measured:
+    Talos 298, G1 39.9 (its arms' 40); G1 at the published gains: 0.5 (waist pitch 40, nearly neutral)."""
+    from controller.pipeline import ControlPipeline
+    robot = paper_runs.robot(name)
+    p = ControlPipeline(robot, "seiko")
+    p.reset(robot.q_default, list(FEET))
+    assert p.controller.static_stiffness()[0] > 0.5 * robot.stiffness.min()
 
 
 # --- closed loop: standing under the SEIKO Controller --------------------------------------------
@@ -160,3 +188,61 @@ def test_g1_wall_push_tracks_the_normal_force_with_seiko_and_open_loop_falls(g1)
     assert np.abs(measured - 20.0).max() < 1.0                                   # N
     open_loop = paper_runs.run("g1/wall_push", "open_loop", 4.5)
     assert open_loop.metrics_at_end["fell"] and open_loop.metrics_at_end["fall_time_s"] < 4.5
+
+
+# --- closed loop: the foot lift on one foot, and the scaled downward torso push ---------------------
+
+@pytest.mark.slow
+def test_g1_foot_lift_closed_loop_lifts_holds_on_one_foot_and_puts_the_foot_back(g1):
+    """g1/foot_lift under the SEIKO Controller (MuJoCo, lockstep): the right foot unloads at the rate
+    limit with its measured force on the desired one, G1 stands on the left foot while the right one
+    is lifted 5 cm and held, then puts it back and reloads it. With the published gains it fell
+    backward at 8.57 s (the one-foot flexible equilibrium had eigenvalues -72.7 and -26.7)."""
+    from server.runner import ScenarioRunner
+    stiffness = {}
+
+    def on_tick(r):
+        if r.tick in (2000, 4500):              # 4 s double support, 9 s on one foot, foot lifted
+            stiffness[r.tick] = r.pipeline.control.controller.static_stiffness()[0]
+    runner = ScenarioRunner("g1/foot_lift", robot=g1, controller="seiko", meshes=False)
+    sole_z, fid, data = [], g1.frame_ids["right_foot"], g1.model.createData()
+
+    def track(r):
+        on_tick(r)
+        if r.tick % 25 == 0:
+            pin.framesForwardKinematics(g1.model, data, r.plant.sim.q_pinocchio())
+            sole_z.append((r.time, data.oMf[fid].translation[2]))
+    m = runner.run(on_tick=track)
+    assert not m["fell"] and m["solver_failures"] == 0 and m["controller_faults"] == 0
+    assert min(stiffness.values()) > 5.0                                         # statically stable (measured ≈ 16, 40)
+    t, z = np.array(sole_z).T
+    held = (t > 8.6) & (t < 10.0)
+    assert z[held].min() > 0.045                                                 # m, lifted ≥ 4.5 cm (5 cm commanded)
+    assert abs(z[-1]) < 1e-3                                                     # m, put back on the floor
+    left, right = (paper_runs.series(runner, f, 2) for f in FEET)
+    left_d, right_d = (paper_runs.series(runner, f, 2, "desired") for f in FEET)
+    unloading = paper_runs.window(runner, 2.5, 6.0)
+    assert np.abs(right[unloading] - right_d[unloading]).max() < 10.0             # N (measured ≈ 8 N)
+    one_foot = paper_runs.window(runner, 8.6, 10.0)
+    assert np.all(right_d[one_foot] == 0.0)
+    total = left[one_foot] + right[one_foot]                                     # N: the foot hangs below its sensor
+    assert np.abs(total - weight_above_sensors(g1)).max() < 0.01 * weight_above_sensors(g1)
+    end = paper_runs.window(runner, 14.5, 15.0)
+    assert right[end].mean() > 50.0 and abs(right[end].mean() - right_d[end].mean()) < 10.0    # N, reloaded
+
+
+def test_g1_absorbs_the_scaled_downward_torso_push(g1):
+    """g1/torso_push_down: the paper's 200 N downward torso push × 327/915 = 72 N, held 2 s then
+    released, in double support under SEIKO: no fall; while it acts the soles carry the weight plus
+    72 N and the base sinks < 2 mm; after it the weight again. (At the published
+    gains a 70 N downward push tipped G1 backward.)"""
+    runner = paper_runs.run("g1/torso_push_down", "seiko")
+    m = runner.metrics_at_end
+    assert not m["fell"] and m["solver_failures"] == 0
+    weight = weight_above_sensors(g1)
+    fz = sum(paper_runs.series(runner, f, 2) for f in FEET)
+    pushed = paper_runs.window(runner, 1.5, 3.0)
+    assert fz[pushed].mean() == pytest.approx(weight + 72.0, rel=5e-3)           # N
+    assert runner.base_height.min() > g1.q_default[2] - 0.002                    # m
+    after = paper_runs.window(runner, 4.0, 4.5)
+    assert fz[after].mean() == pytest.approx(weight, rel=5e-3)                   # N

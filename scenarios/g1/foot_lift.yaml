@@ -2,8 +2,9 @@ name: g1_foot_lift
 description: >
   G1, retargeting only: from double support, unload the right foot (its force ramps down at the
   30 N/s rate limit, slower in the 2 s start-up ramp: ≈ 160 N by ≈ 6.5 s), lift it 5 cm, hold it,
-  put it back down and re-enable the contact. With --controller seiko the measured force follows the
-  ramp (within ≈ 8 N) but G1 falls once on one foot (≈ 7.5 s): not solved yet.
+  put it back down and re-enable the contact. With --controller seiko (MuJoCo) the measured force
+  follows the ramp within ≈ 8 N, G1 holds on the left foot with the right sole 4.8-5.2 cm up, puts it
+  back and reloads it (it fell backward at 8.6 s at the published gains: g1.toml, [joints.stiffness]).
 robot: g1
 duration: 15.0
 controller: kinematic
