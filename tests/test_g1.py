@@ -160,9 +160,13 @@ def test_g1_foot_lift_unloads_at_the_rate_limit_then_lifts_and_reloads(g1):
 # --- closed loop: torso pushes scaled to G1's weight -----------------------------------------------
 
 def test_g1_absorbs_the_scaled_torso_pushes(g1):
-    """Two 22 N × 0.15 s forward pushes (Talos's 60 N × 327/915): no fall, the base stays up and the
-    soles carry the weight again 2 s after the second push. (The base ends ≈ 7 cm forward of where it
-    stood: measured, not yet explained.)"""
+    """Two 22 N × 0.15 s forward pushes (Talos's 60 N × 327/915): no fall, the base stays up, the soles
+    carry the weight again 2 s after the second push and the base is back near where it stood: it
+    oscillates ±2.5 cm at ≈ 0.65 Hz (the lightly damped sagittal mode; open loop the same) and ends
+    1.1 cm forward. At the published gains it ended 6.8 cm forward: that stance had a nearly neutral
+    mode (static_stiffness +0.5, waist pitch 40), so each push's 3.3 N·s moved it along the mode and
+    nothing brought it back (CoM x from -0.4 to +4.9 cm after the first push, +8.2 cm peak after the
+    second; the controller's flexible base meanwhile went 5 cm backward)."""
     runner = paper_runs.run("g1/torso_push", "seiko")
     m = runner.metrics_at_end
     assert not m["fell"] and m["solver_failures"] == 0
@@ -170,15 +174,18 @@ def test_g1_absorbs_the_scaled_torso_pushes(g1):
     last = paper_runs.window(runner, 6.0, 6.5)
     measured = sum(paper_runs.series(runner, f, 2)[last].mean() for f in FEET)
     assert measured == pytest.approx(weight_above_sensors(g1), rel=5e-3)        # N
+    drift = runner.plant.sim.ground_truth().base_position[0] - runner.q_initial[0]
+    assert abs(drift) < 0.03                                                     # m (measured 0.011)
 
 
 # --- closed loop: a hand pushing on a wall, SEIKO against open loop ----------------------------------
 
-def test_g1_wall_push_tracks_the_normal_force_with_seiko_and_open_loop_falls(g1):
+def test_g1_wall_push_tracks_the_normal_force_with_seiko_and_clearly_worse_open_loop(g1):
     """g1/wall_push up to the end of its 20 N plateau (14 s): with the SEIKO Controller the hand's
     measured normal force (MuJoCo's, in the contact frame) is within 1 N of 20 N over 12.5–14 s
-    (measured ≈ 19.8 N in magnitude). Open loop (retargeted joints straight to the servos) G1's soft
-    joints sag and it falls before the hand reaches the wall (measured: 3.59 s)."""
+    (measured 19.9 N mean, 0.62 N worst). Open loop (retargeted joints straight to the servos, no
+    wrench feedback) it stays far below: measured 4.9 N mean, 15.5 N worst error. (At the published gains the
+    open-loop robot fell at 3.59 s, before the hand reached the wall.)"""
     seiko = paper_runs.run("g1/wall_push", "seiko", 14.0)
     assert not seiko.metrics_at_end["fell"] and seiko.metrics_at_end["solver_failures"] == 0
     plateau = paper_runs.window(seiko, 12.5, 14.0)
@@ -186,8 +193,10 @@ def test_g1_wall_push_tracks_the_normal_force_with_seiko_and_open_loop_falls(g1)
     measured = paper_runs.series(seiko, "left_hand", 2)[plateau]
     np.testing.assert_allclose(desired, 20.0, atol=1e-4)                         # N, the pushing target
     assert np.abs(measured - 20.0).max() < 1.0                                   # N
-    open_loop = paper_runs.run("g1/wall_push", "open_loop", 4.5)
-    assert open_loop.metrics_at_end["fell"] and open_loop.metrics_at_end["fall_time_s"] < 4.5
+    open_loop = paper_runs.run("g1/wall_push", "open_loop", 14.0)
+    assert not open_loop.metrics_at_end["fell"]
+    measured_ol = paper_runs.series(open_loop, "left_hand", 2)[plateau]
+    assert np.abs(measured_ol - 20.0).mean() > 10.0                              # N: clearly worse
 
 
 # --- closed loop: the foot lift on one foot, and the scaled downward torso push ---------------------
@@ -223,10 +232,12 @@ def test_g1_foot_lift_closed_loop_lifts_holds_on_one_foot_and_puts_the_foot_back
     left_d, right_d = (paper_runs.series(runner, f, 2, "desired") for f in FEET)
     unloading = paper_runs.window(runner, 2.5, 6.0)
     assert np.abs(right[unloading] - right_d[unloading]).max() < 10.0             # N (measured ≈ 8 N)
-    one_foot = paper_runs.window(runner, 8.6, 10.0)
+    one_foot = paper_runs.window(runner, 9.0, 10.0)                             # held up, after the lift
     assert np.all(right_d[one_foot] == 0.0)
     total = left[one_foot] + right[one_foot]                                     # N: the foot hangs below its sensor
-    assert np.abs(total - weight_above_sensors(g1)).max() < 0.01 * weight_above_sensors(g1)
+    weight = weight_above_sensors(g1)
+    assert total.mean() == pytest.approx(weight, rel=5e-3)                       # N
+    assert np.abs(total - weight).max() < 0.015 * weight                         # N (3.5 N at 8.6 s, the lift's end)
     end = paper_runs.window(runner, 14.5, 15.0)
     assert right[end].mean() > 50.0 and abs(right[end].mean() - right_d[end].mean()) < 10.0    # N, reloaded
 
