@@ -246,7 +246,7 @@ def test_g1_absorbs_the_scaled_downward_torso_push(g1):
     """g1/torso_push_down: the paper's 200 N downward torso push × 327/915 = 72 N, held 2 s then
     released, in double support under SEIKO: no fall; while it acts the soles carry the weight plus
     72 N and the base sinks < 2 mm; after it the weight again. (At the published
-    gains a 70 N downward push tipped G1 backward.)"""
+    gains the CoM went 9 cm backward under it and G1 fell at 4.05 s.)"""
     runner = paper_runs.run("g1/torso_push_down", "seiko")
     m = runner.metrics_at_end
     assert not m["fell"] and m["solver_failures"] == 0

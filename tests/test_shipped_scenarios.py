@@ -23,7 +23,7 @@ def test_the_shipped_set_is_complete():
     for name in ("left_hand_reach", "foot_lift", "hand_push", "inconsistent_reference", "contact_switch",
                  "far_reach_payload", "torso_pushes", "step_up"):
         assert name in SCENARIOS
-    for name in ("standing", "left_hand_reach", "foot_lift", "wall_push", "torso_push"):
+    for name in ("standing", "left_hand_reach", "foot_lift", "wall_push", "torso_push", "torso_push_down"):
         assert f"g1/{name}" in SCENARIOS
 
 
@@ -41,7 +41,7 @@ def docs_table() -> dict[str, list[str]]:
 
 def test_the_docs_list_every_shipped_scenario_with_its_controller_and_initial_contacts():
     rows = docs_table()
-    assert sorted(rows) == sorted(SCENARIOS) and len(rows) == 15
+    assert sorted(rows) == sorted(SCENARIOS) and len(rows) == 16
     for name, (controller, contacts, duration, _) in rows.items():
         scn = load_scenario(name)
         assert re.findall(r"`(\w+)`", controller)[0] == scn.controller, name
