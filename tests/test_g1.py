@@ -104,6 +104,49 @@ def test_standing_is_statically_stable_on_the_servos(name):
     assert p.controller.static_stiffness()[0] > 0.5 * robot.stiffness.min()
 
 
+@pytest.mark.parametrize("gains", ["configured", "published"])
+def test_one_foot_static_stiffness_against_the_potential_energy(g1, gains):
+    """SeikoController.static_stiffness() against an independent computation: the finite-difference
+    Hessian (joint coordinates) of the potential energy m·g·z_com + ½ Σ K (θ − q)² with the base placed
+    so that the left sole stays at its frozen pose, at the one-foot flexible equilibrium reached from
+    the default posture (its gradient: < 1e-5 N·m). The counts of negative eigenvalues (a coordinate-free
+    property at an equilibrium) agree: 0 with g1.toml's gains, 2 with the published ones (measured
+    -70.0 and -66.7 here; FD -192 and -162 in joint coordinates)."""
+    import dataclasses
+    from controller.pipeline import ControlPipeline
+    K = g1.stiffness if gains == "configured" else np.array(
+        [float(PUBLISHED_STIFFNESS[group(j)]) for j in g1.joint_names])
+    robot = dataclasses.replace(g1, stiffness=K)
+    p = ControlPipeline(robot, "seiko")
+    p.reset(robot.q_default, list(FEET))
+    c = p.controller
+    c.set_contacts(np.array([True, False, False, False]), p._rotations(), p.retargeter.state.q)
+    for _ in range(5):
+        c.init(p.retargeter.state.q)
+    w = c.static_stiffness()
+    m, data = robot.model, robot.model.createData()
+    fid, frozen, theta = robot.frame_ids["left_foot"], c.frozen["left_foot"], c.command.copy()
+
+    def energy(qj):
+        q = np.zeros(m.nq)
+        q[6], q[7:] = 1.0, qj
+        pin.framesForwardKinematics(m, data, q)
+        base = frozen * data.oMf[fid].inverse()
+        q[:3], q[3:7] = base.translation, pin.Quaternion(base.rotation).coeffs()
+        return robot.total_mass * G * pin.centerOfMass(m, data, q)[2] + 0.5 * np.sum(K * (theta - qj) ** 2)
+    q0, h = c.q[7:].copy(), 1e-4
+    E = np.eye(robot.n) * h
+    grad = np.array([(energy(q0 + e) - energy(q0 - e)) / (2 * h) for e in E])
+    H = np.zeros((robot.n, robot.n))
+    for i in range(robot.n):
+        for j in range(i, robot.n):
+            H[i, j] = H[j, i] = (energy(q0 + E[i] + E[j]) - energy(q0 + E[i] - E[j]) - energy(q0 - E[i] + E[j])
+                                 + energy(q0 - E[i] - E[j])) / (4 * h * h)
+    assert np.abs(grad).max() < 1e-5                                             # N·m: an equilibrium
+    negative = int((w < 0).sum())
+    assert negative == int((np.linalg.eigvalsh(H) < 0).sum()) == (0 if gains == "configured" else 2)
+
+
 # --- closed loop: standing under the SEIKO Controller --------------------------------------------
 
 STAND_SECONDS = 5.0
