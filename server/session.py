@@ -28,8 +28,17 @@ from server.scenario import Event, RobotInfo, Scenario
 
 MAX_LISTED = 20       # solver failures listed individually (the count is always complete)
 MAX_LOGGED = 100_000  # live commands kept per epoch for its scenario (later ones are counted, not kept)
+# Each logged command is kept as (control time, the event's compact JSON bytes): ≈ 0.2 kB (a move: a
+# 2-tuple, a float and ≈ 80 bytes of JSON), so the log is bounded by ≈ 20 MB at MAX_LOGGED. Kept as the
+# pydantic Event it was ≈ 1.3 kB per command (the Event, its model_copy and the parsed command it held:
+# tracemalloc, issue 15 item 9), 130 MB at the bound and 6 % of the control node per 30 min at 5 moves/s.
 
 LogSink = Callable[[str, str, float], None]     # (level, text, t)
+
+
+def _logged_event(at: float, raw: bytes) -> Event:
+    """A command log entry back as the scenario event it was logged from, at ``at`` s."""
+    return Event.model_validate_json(raw).model_copy(update={"at": at})
 
 
 def _no_log(level: str, text: str, t: float) -> None:
@@ -62,9 +71,9 @@ class ControlSession:
         self.phase_changes: list[dict] = []
         self.keep_phase_changes = True      # the live node keeps none (it runs for days)
         self._phases = {n: s.phase for n, s in self.retargeter.contacts.items()}
-        self.command_log: list[Event] = []      # live commands applied since the reset, ``at`` = pipeline_time
+        self._log: list[tuple[float, bytes]] = []   # live commands applied since the reset: (pipeline_time, JSON)
         self.commands_dropped = 0               # beyond MAX_LOGGED
-        self._unstamped: list[Event] = []       # applied since the last tick: stamped with that tick's time
+        self._unstamped: list[bytes] = []       # applied since the last tick: stamped with that tick's time
         self.start_mode = self.mode             # the controller mode at the reset (the scenario's ``controller``)
         self.steps = 0                          # ticks run since the reset
 
@@ -83,7 +92,7 @@ class ControlSession:
         self.commands = CommandDispatcher(self.scenario, self.retargeter, self.pipeline, self.plant)
         self._phases = {n: s.phase for n, s in self.retargeter.contacts.items()}
         self.fault = False
-        self.command_log, self._unstamped, self.commands_dropped = [], [], 0
+        self._log, self._unstamped, self.commands_dropped = [], [], 0
         self.steps = 0
         self.start_mode = self.mode
 
@@ -140,31 +149,53 @@ class ControlSession:
         """Keep an accepted live command for :meth:`as_scenario`; it is stamped with the
         :attr:`pipeline_time` of the next tick (the first one that sees it), so that a lockstep
         replay applies it before the same tick k, on the same desired motion however many frames the
-        live node skipped. Called when a command arrives, never per tick."""
+        live node skipped. Called when a command arrives, never per tick.
+
+        Kept as the event's compact JSON (defaults left out; it validates back to an equal event),
+        not as the pydantic objects, which hold the parsed command: see :data:`MAX_LOGGED`."""
         from server.nodes.commands import as_event
 
         event = as_event(cmd)
         if cmd.type == "velocity":      # a live twist's default life is the command's, not the event model's
             event = event.model_copy(update={"velocity": event.velocity.model_copy(update={"duration": cmd.duration})})
-        self._unstamped.append(event)
+        self._unstamped.append(event.model_dump_json(exclude_defaults=True).encode())
 
     def _stamp(self, t: float) -> None:
-        for event in self._unstamped:
-            if len(self.command_log) < MAX_LOGGED:
-                self.command_log.append(event.model_copy(update={"at": round(t, 6)}))
+        at = round(t, 6)
+        for raw in self._unstamped:
+            if len(self._log) < MAX_LOGGED:
+                self._log.append((at, raw))
             else:
                 self.commands_dropped += 1
         self._unstamped.clear()
 
-    def as_scenario(self, name: str, duration: float, description: str = "") -> Scenario:
+    @property
+    def commands_logged(self) -> int:
+        """Live commands in the log (at most :data:`MAX_LOGGED`; later ones are :attr:`commands_dropped`)."""
+        return len(self._log)
+
+    @property
+    def command_log(self) -> list[Event]:
+        """The logged live commands as scenario events, ``at`` = the pipeline time that first saw them."""
+        return [_logged_event(at, raw) for at, raw in self._log]
+
+    def log_snapshot(self) -> tuple:
+        """What :meth:`as_scenario` reads, copied (a list copy: cheap under the control node's lock);
+        the events are then built outside the lock."""
+        return self.scenario, self.start_mode, list(self._log)
+
+    def as_scenario(self, name: str, duration: float, description: str = "", snapshot: tuple | None = None) -> Scenario:
         """The scenario of this session since its reset: the current scenario's robot, world, model
         error, gains and initial state, the controller mode at the reset, its own (timeline) events
-        and the logged live commands at their control times, ``duration`` s long."""
-        keep = [e for e in self.scenario.events if e.at <= duration + 1e-9]
-        events = sorted(keep + self.command_log, key=lambda e: e.at)    # stable: equal times keep their order
-        return self.scenario.model_copy(update={
+        and the logged live commands at their control times, ``duration`` s long. ``snapshot``: a
+        :meth:`log_snapshot` taken earlier (default: now)."""
+        scenario, start_mode, log = snapshot if snapshot is not None else self.log_snapshot()
+        keep = [e for e in scenario.events if e.at <= duration + 1e-9]
+        logged = [_logged_event(at, raw) for at, raw in log]
+        events = sorted(keep + logged, key=lambda e: e.at)    # stable: equal times keep their order
+        return scenario.model_copy(update={
             "name": name, "description": description, "duration": max(duration, 1e-3),
-            "controller": self.start_mode, "events": events})
+            "controller": start_mode, "events": events})
 
     # --- one tick ----------------------------------------------------------------------------
     def step(self, measurement, t: float) -> TickOutput:

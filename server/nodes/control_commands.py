@@ -154,11 +154,11 @@ class CommandService:
         with self.lock:
             if self.epoch is None:
                 return error_reply("robot_link", "no robot epoch yet: nothing to replay", "unavailable")
-            scn = self.session.as_scenario(
-                name, self.session.pipeline_time,
-                f"Live session of robot epoch {self.epoch}: {len(self.session.command_log)} operator commands "
-                f"at their control times (seiko run; replay with seiko scenario run).")
+            snap, duration = self.session.log_snapshot(), self.session.pipeline_time
             epoch, t_init, dropped = self.epoch, self.t_init, self.session.commands_dropped
+        scn = self.session.as_scenario(      # the events are built from the log's copy outside the lock
+            name, duration, f"Live session of robot epoch {epoch}: {len(snap[2])} operator commands "
+                            f"at their control times (seiko run; replay with seiko scenario run).", snapshot=snap)
         text = scn.to_yaml()
         try:
             parse_yaml(text, self.info)
