@@ -147,6 +147,8 @@ def main(argv=None) -> int:
             operator.thread.join(10.0)
             scenario = bus.request(bus.keys.control_scenario, {"name": "soak"}, timeout=30.0) or {}
             command_log = {k: (scenario.get("result") or {}).get(k) for k in ("events", "dropped")}
+            if not scenario.get("ok"):
+                command_log["error"] = scenario.get("error") or "no reply within 30 s"
             refusals = operator.refusals
     probe_after = machine.stall_probe()
     minutes = [r["minute"] for r in rows]
