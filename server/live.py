@@ -25,6 +25,7 @@ WEB_HOOK = "web.app"             # the browser UI: ``web.app.main(argv) -> int``
 WEB_OFF_LOOPBACK = ("the web UI (viser {version}) has no authentication hook, so it is served on 127.0.0.1 only "
                     "(off loopback, reach it through an SSH tunnel: ssh -L {port}:127.0.0.1:{port} <host>)")
 RESTART_DELAY_S, MAX_RESTARTS = 1.0, 20
+RECORDER_STOP_S = 5.0     # s given to the recorder to finish its recording before the other nodes stop
 
 
 def stop_on_signals() -> threading.Event:
@@ -396,6 +397,16 @@ def _supervise(args, token_file) -> int:
                     c.restarts += 1
                     c.start()
     finally:
+        # the recorder first: its last recording asks the control node for the session scenario
+        # (<name>.yaml) as it stops, so the control node must still be there to answer
+        first = [c for c in kids if c.name == "recorder" and c.proc.poll() is None]
+        for c in first:
+            c.proc.send_signal(signal.SIGTERM)
+        for c in first:
+            try:
+                c.proc.wait(RECORDER_STOP_S)
+            except subprocess.TimeoutExpired:
+                pass                                 # stopped with the others below
         for c in kids:
             if c.proc.poll() is None:
                 c.proc.send_signal(signal.SIGTERM)

@@ -130,7 +130,10 @@ def test_the_leftover_process_guard_sees_a_running_child_and_not_a_reaped_one():
 
     child = subprocess.Popen(["sleep", "60"])
     try:
-        assert live_children().get(child.pid) == "sleep 60"
+        deadline = time.monotonic() + 5.0   # the kernel's children list is read unfrozen: a pass may miss it
+        while (seen := live_children().get(child.pid)) is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert seen == "sleep 60"
     finally:
         child.kill()
         child.wait()

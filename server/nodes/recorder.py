@@ -39,7 +39,11 @@ from server.recording import Recorder, Serve, contact_force_path
 
 DEFAULT_DIR = Path("out/recordings")
 LIVE_FLUSH_S = 0.2        # s between flushes of the served live stream (the viewer's latency)
-SCENARIO_REFRESH_S = 5.0  # s between asks for the session scenario while recording (for a stop without control)
+# s between asks for the session scenario while recording, kept for a stop after the control node died
+# (`seiko run` stops the recorder first). Each answer is built from the whole session (issue 15 item 9:
+# at 5 s, 2400 logged moves made a 263 kB answer with a 26 MB allocation peak, and the control node's
+# RSS grew 1.8 MB/min; 0.9 MB in 90 s with the refresh off against 7.9 MB with it).
+SCENARIO_REFRESH_S = 60.0
 WARN_FIRST, WARN_EVERY = 10, 1000   # dropped messages: the first ones reported on stderr, then one in 1000
 
 
