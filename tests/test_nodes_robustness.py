@@ -51,6 +51,17 @@ def wait_for(predicate, timeout: float, what: str):
     raise AssertionError(f"timed out after {timeout} s waiting for {what}")
 
 
+def routed(bus: Bus, *keys: str, timeout: float = 20.0) -> None:
+    """Wait until the hub routes a query on each key to a queryable: a node built in this process
+    declares its queryables at once, but a query sent before the hub has the route gets no answer."""
+    for key in keys:
+        querier = bus.session.declare_querier(key)
+        try:
+            wait_for(lambda q=querier: q.matching_status.matching, timeout, f"a route to {key}")
+        finally:
+            querier.undeclare()
+
+
 class Collector:
     """Every sample of some keys (the callback only copies)."""
 
@@ -208,6 +219,7 @@ def test_a_reset_without_a_scenario_restarts_both_nodes_with_the_current_one(rob
         control = ControlNode(cbus, robot, scenario=scn)
         run = Running(robot_node)
         try:
+            routed(bus, bus.keys.control_command, bus.keys.robot_info, bus.keys.robot_world, bus.keys.robot_request)
             epoch = robot_node.epoch
             for payload in ({"type": "reset"}, {"type": "reset", "scenario": None}):
                 r = bus.request(bus.keys.control_command, payload, timeout=15.0)
