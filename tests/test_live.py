@@ -300,6 +300,9 @@ def test_robot_loss_stops_commanding_and_a_restart_recovers(own_stack, own_bus):
     # hub routes it (the "robot link lost" event comes ≈ 60 ms after the kill, a young one could miss it)
     events = Collector(own_bus, own_bus.keys.control_events)
     epoch = own_stack.wait_state(own_bus, standing)["epoch"]
+    # this stack's command rate before the loss, on this machine (nominally 500 Hz; a slow 2-core
+    # machine running the whole stack measured 152 Hz)
+    before = len(collect(own_bus, 3.0, own_bus.keys.robot_commands).samples[own_bus.keys.robot_commands])
     own_stack.stop("robot", signal.SIGKILL)
     t_kill = time.monotonic()
     lost = own_stack.wait_state(own_bus, lambda s: s["robot_link"] == "lost", timeout=2.0)
@@ -320,7 +323,10 @@ def test_robot_loss_stops_commanding_and_a_restart_recovers(own_stack, own_bus):
     starvation.stop()
     with starvation.explains():
         assert_standing(c.json(own_bus.keys.control_state), c.json(own_bus.keys.robot_truth), 3.0)
-        assert len(c.samples[own_bus.keys.robot_commands]) > 750      # commanding again (nominally 1500 in 3 s)
+        # commanding again at the rate of before the loss (measured: 0.84 of it over the first 3 s after
+        # the restart settled, 90 commands in its first second then 115-155 a second, against 152)
+        after = len(c.samples[own_bus.keys.robot_commands])
+        assert before > 150 and after > 0.6 * before, (before, after)
     events.close()
     texts = [e["text"] for e in events.json(own_bus.keys.control_events)]
     assert any("robot link ok" in t for t in texts) and any("(re)initialised" in t for t in texts)
