@@ -152,7 +152,7 @@ def main(argv=None) -> int:
     realtime_process(args.client_realtime)
     load0 = os.getloadavg()
     work = Path(tempfile.mkdtemp(prefix="bench_live_"))
-    with LocalStack(work) as stack:
+    with LocalStack(work, realtime=args.realtime) as stack:
         stack.start("robot", "--realtime", args.realtime)
         stack.start("control", "--realtime", args.realtime)
         stack.start("recorder", "--recordings-dir", str(work / "rec"), "--record", str(work / "rec" / "bench.rrd"))

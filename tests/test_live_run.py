@@ -123,6 +123,21 @@ def test_the_fifo_path_gives_the_hub_sched_fifo_10_when_permitted(tmp_path):
             assert "nice -10" in line and os.getpriority(os.PRIO_PROCESS, pid) == -10, line
 
 
+def test_a_local_stack_runs_its_hub_at_ordinary_priority_unless_asked(tmp_path):
+    """``LocalStack``'s default is ``--realtime off``: the tests' stacks (test_access,
+    test_api_contract, test_bus_junk, test_recording_crash) ran SCHED_FIFO hubs, robots and control
+    nodes, and on a slow 2-core machine a FIFO control node that cannot hold 500 Hz took a whole
+    core and starved the recorder beside it (kill -9 then lost more than one flush period)."""
+    with LocalStack(tmp_path) as stack:
+        pid = stack.procs["bus"].pid
+        deadline = Deadline(20.0)
+        while "hub listening" not in stack.log("bus"):
+            assert not deadline.expired(), f"no start line from the hub ({deadline}): {stack.log('bus')!r}"
+            deadline.sleep(0.05)
+        assert os.sched_getscheduler(pid) == os.SCHED_OTHER
+        assert os.getpriority(os.PRIO_PROCESS, pid) >= os.getpriority(os.PRIO_PROCESS, 0)
+
+
 def test_the_leftover_process_guard_sees_a_running_child_and_not_a_reaped_one():
     """``conftest.live_children`` (the module guard's view): a running child is listed with its
     command line; once killed and reaped it is gone."""

@@ -95,12 +95,15 @@ class Deadline:
 class LocalStack:
     """A hub (``seiko bus``) plus any nodes, each its own process.
 
-    ``realtime``: the ``--realtime`` policy given to the hub, robot and control nodes (``None``: the
-    CLI's default, SCHED_FIFO); an explicit ``--realtime`` among a node's extra arguments wins.
+    ``realtime``: the ``--realtime`` policy given to the hub, robot and control nodes: ``"off"`` by
+    default (ordinary priority: a SCHED_FIFO control node that cannot hold 500 Hz on a slow 2-core
+    machine takes a whole core and starves the recorder, the API and the test beside it), ``None``
+    for the CLI's own default (SCHED_FIFO); an explicit ``--realtime`` among a node's extra
+    arguments wins.
     """
 
     def __init__(self, log_dir: str | Path | None = None, prefix: str | None = None,
-                 realtime: str | None = None):
+                 realtime: str | None = "off"):
         self.realtime = realtime
         self.port = free_port()
         self.endpoint = f"tcp/127.0.0.1:{self.port}"
