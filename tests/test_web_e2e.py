@@ -12,10 +12,10 @@ One test, in order (each step reads the bus with its own Zenoh session to check 
    slider's value, the desired normal force rises above 15 N and the contact becomes enabled (on
    the bus and on the page); a push on the free right hand is refused and the page shows the
    refusal with the field it names (``push.…``);
-6. a second browser sees the same state (the left hand enabled and pushing) and takes the UI's
-   screenshot (not blank; ``test-artifacts/web_e2e_ui.png``, and ``docs/ui.png`` — the README's
-   image — when ``SEIKO_UPDATE_UI_PNG=1``);
-7. killing the control node removes its liveliness token from the bus and turns the page's
+6. a second browser, opened after the first closed, sees the same state (the left hand enabled and
+   pushing) and takes the UI's screenshot (not blank; ``test-artifacts/web_e2e_ui.png``, and
+   ``docs/ui.png`` — the README's image — when ``SEIKO_UPDATE_UI_PNG=1``);
+7. killing the control node removes its liveliness token from the bus and turns that second page's
    connection indicator red.
 
 Every wait polls (the bus or the page) against a generous deadline (``DEADLINE``): on a loaded
@@ -570,9 +570,13 @@ def test_browser_teleoperation_end_to_end(chromium, tmp_path):
                 attempt(click_right, lambda: refused.count() > 0, "the refusal shown on the page")
                 log(f"shown: {refused.inner_text()!r} (data-field {refused.get_attribute('data-field')!r})")
 
-                # 6. a second browser sees the same state (the left hand enabled, pushing) and takes
-                # the UI's screenshot: the robot, its ghost, the force arrows, the panels and plots
-                # (the README's size only when its image is updated: software WebGL fills every pixel)
+                # 6. a second browser, opened once the first has closed, sees the state the first left
+                # (the left hand enabled, pushing) and takes the UI's screenshot: the robot, its ghost,
+                # the force arrows, the panels and plots (the README's size only when its image is
+                # updated: software WebGL fills every pixel). The first closes first: two pages each
+                # redraw the scene on every state in one CPU-rendered GPU process
+                page.close()
+                page = None
                 other = open_page(browser, live.url, README_CAMERA, view=README_VIEW if UPDATE_UI_PNG else VIEW)
                 other.locator('[data-effector="left_hand"][data-phase="enabled"]').wait_for()
                 assert bus.contact("left_hand").get("phase") == "enabled"
@@ -584,9 +588,9 @@ def test_browser_teleoperation_end_to_end(chromium, tmp_path):
                 if UPDATE_UI_PNG:
                     shutil.copy(shot, ROOT / "docs" / "ui.png")
                     log("copied to docs/ui.png")
-                other.close()
+                page = other
 
-                # 7. kill the control node: its token leaves the bus and the indicator turns red
+                # 7. kill the control node: its token leaves the bus and the page's indicator turns red
                 pid = live.pid_of("control")
                 assert pid is not None, live.output()
                 assert "control" in bus.alive(), bus.alive()
