@@ -58,6 +58,7 @@ class Retargeter:
         self.overrides: dict[str, np.ndarray] = {}
         self._kin_data = robot.model.createData()
         self._tick, self._kin_tick = 0, -1
+        self._kin_fresh: set[int] = set()   # frames of _kin_data placed at this tick's q
         self.reset(robot.q_default, [e.name for e in robot.effectors.values() if e.support])
 
     # --- state ------------------------------------------------------------------------------
@@ -139,10 +140,17 @@ class Retargeter:
 
     def effector_pose(self, name: str) -> pin.SE3:
         """Retargeted (desired) world pose of an effector at the current state ``q^d``."""
+        # joint placements once per tick, then only the requested effector frames (the same product
+        # oMi[parent]·placement as framesForwardKinematics, without its pass over every frame)
         if self._kin_tick != self._tick:
-            pin.framesForwardKinematics(self.robot.model, self._kin_data, self.state.q)
+            pin.forwardKinematics(self.robot.model, self._kin_data, self.state.q)
             self._kin_tick = self._tick
-        return self._kin_data.oMf[self.robot.frame_ids[name]]
+            self._kin_fresh.clear()
+        fid = self.robot.frame_ids[name]
+        if fid not in self._kin_fresh:
+            pin.updateFramePlacement(self.robot.model, self._kin_data, fid)
+            self._kin_fresh.add(fid)
+        return self._kin_data.oMf[fid]
 
     def target_pose(self, name: str) -> pin.SE3:
         """The target the retargeting pursues: the processed command, or the frozen contact pose."""
