@@ -130,19 +130,23 @@ def static_residual(robot: Robot, q: np.ndarray, wrenches: np.ndarray,
     """
     model = robot.model
     data = model.createData()
-    pin.framesForwardKinematics(model, data, q)
-    fext = [pin.Force.Zero() for _ in range(model.njoints)]
-    slices = robot.wrench_slices()
+    pin.forwardKinematics(model, data, q)       # joint placements; only the effector frames are placed below
+    zero_force = pin.Force.Zero()
+    fext = [zero_force] * model.njoints         # one shared zero (RNEA copies the values); entries that
+    start = 0                                   # receive a force are replaced, never added to in place
     for i, e in enumerate(robot.effectors.values()):
+        sl = slice(start, start + e.size)       # robot.wrench_slices()[e.name]
+        start = sl.stop
         if active is not None and not active[i]:
             continue
         fid = robot.frame_ids[e.name]
         frame = model.frames[fid]
-        w = wrenches[slices[e.name]]
+        w = wrenches[sl]
         if e.kind == "plane":
             f_local = pin.Force(w[:3], w[3:])
         else:
+            pin.updateFramePlacement(model, data, fid)
             f_local = pin.Force(data.oMf[fid].rotation.T @ (contact_rotations[e.name] @ w), np.zeros(3))
-        fext[frame.parentJoint] += frame.placement.act(f_local)
+        fext[frame.parentJoint] = fext[frame.parentJoint] + frame.placement.act(f_local)
     zero = np.zeros(model.nv)
     return pin.rnea(model, data, q, zero, zero, fext)
