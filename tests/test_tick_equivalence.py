@@ -10,9 +10,9 @@ Each shortcut must give the reference's numbers bit for bit (``assert_array_equa
   only the point-contact frames: equal to RNEA with a list of ``Force.Zero()`` per joint and every
   frame placed (the previous expression, kept below as the reference).
 
-Whole runs were compared once by a script against main (wall_push and contact_switch with the SEIKO
+Whole runs were compared by a script against main (wall_push and contact_switch with the SEIKO
 Controller, hand_push kinematic, 2–2.5 s each: desired and measured wrench logs, q^d, τ^d, base
-height bit-identical with single-threaded BLAS, as ``make test`` runs; docs/benchmarks.md).
+height): each branch run bit-identical to one of main's own run-to-run variants (docs/benchmarks.md).
 """
 
 from __future__ import annotations
