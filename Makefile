@@ -9,6 +9,10 @@ export OMP_NUM_THREADS ?= 1
 
 .PHONY: setup run scenario test chromium bench figures lint clean
 
+# prerequisites in parallel (`make test`: the venv's downloads and Debian's chromium at once, each
+# target's output kept together); a target's own recipe lines still run one after another
+MAKEFLAGS += --jobs=2 --output-sync=target
+
 $(BIN)/seiko: pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
