@@ -1,7 +1,11 @@
 """Recording files that survive a crash of their writer (the recorder node).
 
-- While a file recording is open, the recorder flushes it every :data:`FLUSH_S` s (complete Rerun
-  chunks on disk) and keeps a marker ``.<name>.rrd.open`` holding its pid beside it.
+- While a file recording is open, the recorder flushes it every :data:`FLUSH_S` s and after every
+  ``FLUSH_S`` × 50 Hz samples it logs, whichever comes first (complete Rerun chunks on disk;
+  ``server.nodes.recorder.RecorderNode._flush_file_if_due``), and keeps a marker
+  ``.<name>.rrd.open`` holding its pid beside it. ``RecordingStream.flush`` returns once the file
+  sink has written them (rerun-sdk 0.41, checked here: 400 rows sent, flushed, then ``SIGKILL``:
+  400 readable; without the flush 350: the SDK's batcher holds the rest).
 - A recorder killed (``kill -9``) leaves every flushed chunk readable — by
   :class:`server.recording.RecordingReader` as it is — but no footer, which ``rerun rrd verify``
   requires. The next recorder on that directory :func:`recover` s it: ``rerun rrd merge`` (the CLI

@@ -27,7 +27,13 @@ ENTITY = "/contacts/left_foot/force/desired"
 
 def rows(path) -> int:
     with RecordingReader(path) as rec:
-        return len(rec.dataframe([ENTITY]).dropna(subset=[f"{ENTITY}:Scalars:scalars"]))
+        try:
+            df = rec.dataframe([ENTITY])
+        except ValueError as exc:                                # no sample flushed: no sim_time timeline yet
+            if "'sim_time' does not exist" not in str(exc):
+                raise
+            return 0
+        return len(df.dropna(subset=[f"{ENTITY}:Scalars:scalars"]))
 
 
 def verify(path) -> subprocess.CompletedProcess:
@@ -75,3 +81,34 @@ def test_a_killed_recorder_keeps_what_it_flushed_and_the_next_one_finishes_it(tm
             assert rows(path) == kept                            # the old file untouched
             assert rows(recordings / "crash-1.rrd") >= 50
             assert verify(recordings / "crash-1.rrd").returncode == 0
+
+
+def test_a_recorder_catching_up_on_a_backlog_still_flushes_every_period(tmp_path):
+    """A recorder behind its inbox (here stopped 4 s with SIGSTOP, as a starved one on a loaded
+    machine) logs the backlog faster than 50 Hz; killed while it catches up, it loses at most one
+    flush period of the samples it logged. Before, it flushed only once its inbox was empty: the
+    catch-up samples stayed in memory (the fresh clone's failure here: 82 of 400 lost, quiet machine)."""
+    recordings = tmp_path / "recordings"
+    with LocalStack(tmp_path / "logs") as st:
+        st.start("robot")
+        st.start("control")
+        proc = st.start("recorder", "--recordings-dir", str(recordings), "--no-meshes")
+        with st.client() as bus:
+            st.wait_state(bus, settled, timeout=90)
+            st.wait_alive(bus, "recorder", timeout=90)
+            r = bus.request(bus.keys.recorder_request, {"action": "start", "name": "behind"}, timeout=20)
+            assert r and r["ok"], r
+            time.sleep(2.0)
+            before = bus.request(bus.keys.recorder_request, {"action": "status"}, timeout=5)["result"]["samples"]
+            proc.send_signal(signal.SIGSTOP)
+            time.sleep(4.0)                                      # ≈ 200 state messages queue up
+            proc.send_signal(signal.SIGCONT)
+            deadline, samples = time.monotonic() + 60, before
+            while samples < before + 2.5 * FLUSH_S * RATE_HZ and time.monotonic() < deadline:
+                time.sleep(0.1)
+                samples = bus.request(bus.keys.recorder_request, {"action": "status"}, timeout=5)["result"]["samples"]
+            st.stop("recorder", sig=signal.SIGKILL)
+            assert samples >= before + 2.5 * FLUSH_S * RATE_HZ, (before, samples)   # killed while catching up
+            kept = rows(recordings / "behind.rrd")
+            print(f"samples logged {samples} ({before} before the stop), rows readable after kill -9: {kept}")
+            assert samples - (FLUSH_S * RATE_HZ + 10) <= kept <= samples + 5

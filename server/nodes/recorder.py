@@ -39,6 +39,7 @@ from server.recording import Recorder, Serve, contact_force_path
 
 DEFAULT_DIR = Path("out/recordings")
 LIVE_FLUSH_S = 0.2        # s between flushes of the served live stream (the viewer's latency)
+FLUSH_SAMPLES = round(rrd_files.FLUSH_S * STATE_RATE_HZ)   # samples: a file recording's flush at the latest
 # s between asks for the session scenario while recording, kept for a stop after the control node died
 # (`seiko run` stops the recorder first). Each answer is built from the whole session (issue 15 item 9:
 # at 5 s, 2400 logged moves made a 263 kB answer with a 26 MB allocation peak, and the control node's
@@ -100,6 +101,7 @@ class LiveRecorder:
     def __init__(self, recorder: Recorder, name: str, path: Path | None, *, across_resets: bool = False):
         self.recorder, self.name, self.path = recorder, name, path
         self.samples, self.started = 0, time.time()
+        self.flushed_samples = 0                      # self.samples at the last flush (RecorderNode)
         self.across_resets = across_resets
         self.epoch, self.offset = None, 0.0
         self._last_t = -1.0                           # s on the recording's timeline
@@ -165,6 +167,7 @@ class RecorderNode:
         self.inbox: deque = deque(maxlen=2000)
         self.bad_messages = 0                      # bus messages dropped as malformed (see _log)
         self.changed = threading.Event()
+        self._next_file_flush = 0.0                # time.monotonic() s of the file recording's next flush
         s = bus.session
         self._subs = [s.declare_subscriber(k, lambda smp, kind=kind: self._queue(kind, smp))
                       for kind, k in (("state", self.keys.control_state), ("truth", self.keys.robot_truth),
@@ -288,6 +291,23 @@ class RecorderNode:
                                                                       bad_messages=self.bad_messages).to_json())
 
     # --- loop -----------------------------------------------------------------------------------
+    def _flush_file_if_due(self) -> None:
+        """Flush the open file recording (crash safety, server/rrd_files.py) once :data:`FLUSH_S
+        <server.rrd_files.FLUSH_S>` s have passed since its last flush or it has logged
+        :data:`FLUSH_SAMPLES` samples since then, whichever comes first: at most one flush period
+        of samples is ever only in memory, also while the node catches up on a backlog (faster
+        than the 50 Hz they were published at)."""
+        rec = self.active
+        if rec is None:
+            return
+        if time.monotonic() < self._next_file_flush and rec.samples - rec.flushed_samples < FLUSH_SAMPLES:
+            return
+        with self.lock:
+            if self.active is rec:
+                rec.recorder.flush()
+                rec.flushed_samples = rec.samples
+        self._next_file_flush = time.monotonic() + rrd_files.FLUSH_S
+
     def _log(self, kind: str, raw: bytes) -> None:
         """Log one bus message into the recordings. A message that cannot be decoded or logged is
         dropped, counted (:attr:`bad_messages`, in the status) and reported on stderr (the first
@@ -307,24 +327,24 @@ class RecorderNode:
                 say("recorder", f"warning: {kind} message dropped ({self.bad_messages} so far): {reason}"[:500])
 
     def run(self, stop: threading.Event) -> None:
+        """Log the inbox one message at a time and, between any two messages, do what is due: the
+        file recording's flush (:meth:`_flush_file_if_due`), the live stream's, the scenario ask and
+        the status. Draining the whole inbox first let a backlog (after a start, or a recorder
+        behind the bus) put every flush off until the inbox emptied: seconds of logged samples in
+        memory, lost at a ``kill -9``."""
         next_status = next_flush = 0.0
         next_scenario = time.monotonic() + SCENARIO_REFRESH_S
-        next_file_flush = time.monotonic() + rrd_files.FLUSH_S
+        self._next_file_flush = time.monotonic() + rrd_files.FLUSH_S
         while not stop.is_set():
-            if not self.inbox:
+            if self.inbox:
+                self._log(*self.inbox.popleft())
+            else:
                 time.sleep(0.005)
-            while self.inbox:
-                kind, raw = self.inbox.popleft()
-                self._log(kind, raw)
+            self._flush_file_if_due()
             if self.live is not None and time.monotonic() >= next_flush:
                 next_flush = time.monotonic() + LIVE_FLUSH_S
                 with self.lock:
                     self.live.recorder.flush()
-            if time.monotonic() >= next_file_flush:       # crash safety: see server/rrd_files.py
-                next_file_flush = time.monotonic() + rrd_files.FLUSH_S
-                with self.lock:
-                    if self.active is not None:
-                        self.active.recorder.flush()
             rec = self.active
             if rec is not None and time.monotonic() >= next_scenario:   # for a stop after the control node's
                 next_scenario = time.monotonic() + SCENARIO_REFRESH_S
