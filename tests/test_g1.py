@@ -113,6 +113,7 @@ def test_one_foot_static_stiffness_against_the_potential_energy(g1, gains):
     property at an equilibrium) agree: 0 with g1.toml's gains, 2 with the published ones (measured
     -70.0 and -66.7 here; FD -192 and -162 in joint coordinates)."""
     import dataclasses
+
     from controller.pipeline import ControlPipeline
     K = g1.stiffness if gains == "configured" else np.array(
         [float(PUBLISHED_STIFFNESS[group(j)]) for j in g1.joint_names])
@@ -266,7 +267,7 @@ def test_g1_foot_lift_closed_loop_lifts_holds_on_one_foot_and_puts_the_foot_back
             sole_z.append((r.time, data.oMf[fid].translation[2]))
     m = runner.run(on_tick=track)
     assert not m["fell"] and m["solver_failures"] == 0 and m["controller_faults"] == 0
-    assert min(stiffness.values()) > 5.0                                         # statically stable (measured 13.5 on one foot, 39.7)
+    assert min(stiffness.values()) > 5.0       # statically stable (measured 13.5 on one foot, 39.7)
     t, z = np.array(sole_z).T
     held = (t > 8.6) & (t < 10.0)
     assert z[held].min() > 0.045                                                 # m, lifted ≥ 4.5 cm (5 cm commanded)
