@@ -9,9 +9,9 @@ export OMP_NUM_THREADS ?= 1
 
 .PHONY: setup run scenario test chromium bench figures lint clean
 
-# prerequisites in parallel (`make test`: the venv's downloads and Debian's chromium at once, each
-# target's output kept together); a target's own recipe lines still run one after another
-MAKEFLAGS += --jobs=2 --output-sync=target
+# prerequisites in parallel (`make test`: the venv's downloads and Debian's chromium at once, both
+# quiet); a target's own recipe lines still run one after another, their output as it comes
+MAKEFLAGS += --jobs=2
 
 $(BIN)/seiko: pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
