@@ -20,24 +20,8 @@ PLANE_ROWS = 18
 POINT_ROWS = 6
 
 
-#: built matrices by (μ, X, Y): they depend on nothing else, and the checks of every tick ask again
-_PLANE_CACHE: dict[tuple[float, float, float], np.ndarray] = {}
-
-
 def plane_polytope_matrix(mu: float, half_x: float, half_y: float) -> np.ndarray:
-    """The 18×6 matrix ``C`` of a rectangular plane contact (rows as in the module docstring).
-
-    A new array each call (the caller may write to it), copied from one built per ``(μ, X, Y)``."""
-    key = (float(mu), float(half_x), float(half_y))
-    C = _PLANE_CACHE.get(key)
-    if C is None:
-        if len(_PLANE_CACHE) > 256:         # bounded: arbitrary friction values (e.g. tests) do not pile up
-            _PLANE_CACHE.clear()
-        C = _PLANE_CACHE[key] = _build_plane_polytope_matrix(*key)
-    return C.copy()
-
-
-def _build_plane_polytope_matrix(mu: float, half_x: float, half_y: float) -> np.ndarray:
+    """The 18×6 matrix ``C`` of a rectangular plane contact (rows as in the module docstring)."""
     fx, fy, fz, tx, ty, tz = range(6)
     C = np.zeros((PLANE_ROWS, 6))
     C[0, fz] = 1.0

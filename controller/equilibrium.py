@@ -133,15 +133,13 @@ def static_residual(robot: Robot, q: np.ndarray, wrenches: np.ndarray,
     pin.forwardKinematics(model, data, q)       # joint placements; only the effector frames are placed below
     zero_force = pin.Force.Zero()
     fext = [zero_force] * model.njoints         # one shared zero (RNEA copies the values); entries that
-    start = 0                                   # receive a force are replaced, never added to in place
+    slices = robot.wrench_slices()              # receive a force are replaced, never added to in place
     for i, e in enumerate(robot.effectors.values()):
-        sl = slice(start, start + e.size)       # robot.wrench_slices()[e.name]
-        start = sl.stop
         if active is not None and not active[i]:
             continue
         fid = robot.frame_ids[e.name]
         frame = model.frames[fid]
-        w = wrenches[sl]
+        w = wrenches[slices[e.name]]
         if e.kind == "plane":
             f_local = pin.Force(w[:3], w[3:])
         else:

@@ -42,10 +42,17 @@ def start(robot):
     return rt
 
 
+_POLYTOPES: dict[tuple, np.ndarray] = {}     # (kind, μ, X, Y) → C, built once per process (not per tick)
+
+
 def polytope_rows(robot, rt, name):
     """C λ + c of one in-contact effector, with its current normal-force bounds (N, N·m)."""
     e, s = robot.effectors[name], rt.contacts[name]
-    C = plane_polytope_matrix(e.friction, *e.cop_half_size) if e.kind == "plane" else point_polytope_matrix(e.friction)
+    key = (e.kind, e.friction, *e.cop_half_size) if e.kind == "plane" else (e.kind, e.friction)
+    if key not in _POLYTOPES:
+        _POLYTOPES[key] = plane_polytope_matrix(e.friction, *e.cop_half_size) if e.kind == "plane" \
+            else point_polytope_matrix(e.friction)
+    C = _POLYTOPES[key]
     return C @ rt.wrench(name) + polytope_offset(C.shape[0], s.f_min, s.f_max)
 
 

@@ -2,8 +2,6 @@
 
 Each shortcut must give the reference's numbers bit for bit (``assert_array_equal``, no tolerance):
 
-- ``plane_polytope_matrix`` copies a matrix built once per ``(μ, X, Y)``: equal to a fresh build, and
-  the copy it returns is the caller's own (writing to it changes nothing the next caller gets).
 - ``Retargeter.effector_pose`` places only the requested frame after ``forwardKinematics``: equal to
   ``framesForwardKinematics`` on a fresh ``Data`` at the retargeted posture.
 - ``static_residual`` (the RNEA check of every kinematic tick) uses one shared zero force and places
@@ -19,10 +17,8 @@ from __future__ import annotations
 
 import numpy as np
 import pinocchio as pin
-import pytest
 
 import controller
-from controller.contacts import _build_plane_polytope_matrix, plane_polytope_matrix, point_polytope_matrix
 from controller.equilibrium import static_residual
 
 
@@ -46,17 +42,6 @@ def reference_static_residual(robot, q, wrenches, contact_rotations, active=None
         fext[frame.parentJoint] += frame.placement.act(f_local)
     zero = np.zeros(model.nv)
     return pin.rnea(model, data, q, zero, zero, fext)
-
-
-@pytest.mark.parametrize("mu, half_x, half_y", [(0.6, 0.04, 0.03), (0.3, 0.1, 0.05), (1.0, 0.0, 0.0)])
-def test_cached_polytope_matrix_is_a_fresh_build_and_the_callers_own(mu, half_x, half_y):
-    first = plane_polytope_matrix(mu, half_x, half_y)
-    np.testing.assert_array_equal(first, _build_plane_polytope_matrix(mu, half_x, half_y))
-    first[:] = 7.0                                   # a caller writing to its matrix…
-    again = plane_polytope_matrix(mu, half_x, half_y)
-    np.testing.assert_array_equal(again, _build_plane_polytope_matrix(mu, half_x, half_y))   # …changes nothing
-    assert again is not first
-    np.testing.assert_array_equal(point_polytope_matrix(mu), _build_plane_polytope_matrix(mu, 0.0, 0.0)[:6, :3])
 
 
 def test_effector_pose_equals_all_frames_placed(robot):
