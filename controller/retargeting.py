@@ -27,7 +27,7 @@ from controller.contacts import PLANE_ROWS, POINT_ROWS, plane_polytope_matrix, p
 from controller.dense_qp import NOT_RUN, SOLVED, DenseQP
 from controller.equilibrium import EquilibriumModel
 from controller.errors import SolverError
-from controller.geometry import clamp_norm, rotation_error
+from controller.kernels import retargeting_qp_data
 from controller.robot import Robot
 from controller.switching import ContactState
 
@@ -116,6 +116,23 @@ class RetargetingQP:
         self._wrench_diag = np.arange(nv, self.nx) * (self.nx + 1)   # flat indices of that diagonal
         self._pose_rows = 0      # pose rows in use: 6 per free effector, 3 per enabled point contact
         self._structure: tuple[bool, ...] | None = None
+        # inputs and scratch of the compiled assembly (controller/kernels.py)
+        self._in_contact = np.zeros(len(self.effectors), bool)
+        self._kernel_layout = np.array([[e.kind == "plane", sl.start, rs.start] for e, sl, _, rs in self._layout],
+                                       dtype=np.int64)
+        self._pose_clamp = np.array([e.pose_clamp for e in self.effectors], float).reshape(-1, 2)
+        self._joint_consts = np.array([robot.torque_limit, robot.position_lower, robot.position_upper,
+                                       robot.velocity_limit, np.broadcast_to(robot.posture_clamp, n),
+                                       np.broadcast_to(robot.posture_weight, n)], float)
+        placements = [self.eq.placements[e.name] for e in self.effectors]   # live views of the model data
+        self._positions = tuple([p.translation for p in placements])
+        self._rotations = tuple([p.rotation for p in placements])
+        self._target_poses: tuple = ()
+        self._target_arrays: tuple = ((), ())
+        self._WM = np.zeros((len(self._rows), self.nx))
+        self._HM = np.zeros((self.nx, self.nx))
+        self._gM = np.zeros(self.nx)
+        self._work = np.zeros((5, 3))
         self.relaxations = 0
         self.relaxed = False
         self.last_status = None
@@ -148,6 +165,7 @@ class RetargetingQP:
                 r += 6
         self._pose_rows = r
         self._structure = in_contact
+        self._in_contact[:] = in_contact
         self.dense.refresh_preconditioner()
 
     def build(self, state: RetargetingState, contacts: dict[str, ContactState],
@@ -157,7 +175,7 @@ class RetargetingQP:
 
         With ``kinematics_done`` the caller has already run ``self.eq.update`` at ``state.q``.
         """
-        robot, dt, nv, n = self.robot, self.dt, self.robot.nv, self.robot.n
+        n = self.robot.n
         in_contact = tuple([contacts[e.name].in_contact for e in self.effectors])
         eq = self.eq
         if not kinematics_done:
@@ -165,82 +183,35 @@ class RetargetingQP:
                       np.array(in_contact))
         if in_contact != self._structure:
             self._set_structure(in_contact)
-        F = eq.residual
-        A_full = self.A_full                                           # (nv, nx)
-        A_full[:, :nv] = eq.d_residual_dq
-        A_full[:, nv:] = eq.d_residual_dlambda
-        A_j, F_j = A_full[6:], F[6:]
-        A, b, C, l, u = self.A, self.b, self.C, self.l, self.u
-        rows, c = self._rows, self._cost_c
-        # (9g) floating-base equilibrium after the step: A_b x = −F_b/dt (b is divided by dt below)
-        A[:6] = A_full[:6]
-        b[:6] = -F[:6]
-        self.base_residual[:] = F[:6]
-        # (9j) torque limits at the predicted state
-        C[:n] = A_j
-        l[:n] = (self._neg_torque_limit - F_j) / dt
-        u[:n] = (robot.torque_limit - F_j) / dt
-        # (9d) joint torques after the step: ‖F_j + dt A_j x‖²_W  →  ‖A_j x + F_j/dt‖²_W (rows 6:nv, c[:n])
-        c[:n] = F_j
-        r = nv                                                         # next pose row
+        # per tick from Python: the switching state's wrench weights, targets and normal-force bounds
         for (e, sl, _, rs), contact in zip(self._layout, in_contact):
-            J = eq.jacobians_world[e.name]
-            placement = eq.placements[e.name]
-            row = 6 + sl.start
             if contact:
-                # (9h) the contact stays at its frozen pose: J v = [e_p; e_R]/dt
                 s = contacts[e.name]
-                target = frozen[e.name]
-                e_p = target.translation - placement.translation
-                e_R = rotation_error(target.rotation, placement.rotation)
-                if e.kind == "plane":
-                    A[row:row + 6, :nv] = J
-                    b[row:row + 3] = e_p
-                    b[row + 3:row + 6] = e_R
-                else:
-                    A[row:row + 3, :nv] = J[:3]
-                    b[row:row + 3] = e_p
-                    # soft orientation of an enabled point contact: ‖J_ang v − clamp(e_R)/dt‖²
-                    rows[r:r + 3, :nv] = J[3:]
-                    c[r - 6:r - 3] = -clamp_norm(e_R, e.pose_clamp[1])
-                    r += 3
-                # (9e) wrench toward its target (regularisation, disabling or pushing)
                 self._wrench_weight[sl] = s.wrench_weight()
                 self._wrench_target[sl] = s.wrench_target()
-                # (9k) polytope offset: normal-force bounds f_min ≤ fz ≤ f_max
                 self._polytope_offset[rs.start - n] = -s.f_min
                 self._polytope_offset[rs.start - n + 1] = s.f_max
-            else:
-                # free effector: ‖J v − [clamp(e_p); clamp(e_R)]/dt‖²_W toward the processed target (9b)
-                target = targets[e.name]
-                rows[r:r + 6, :nv] = J
-                c[r - 6:r - 3] = -clamp_norm(target.translation - placement.translation, e.pose_clamp[0])
-                c[r - 3:r] = -clamp_norm(rotation_error(target.rotation, placement.rotation), e.pose_clamp[1])
-                r += 6
-        b /= dt
-        # (9f) step regularisation, (9c) reference posture, then the stacked costs ‖M x + c/dt‖²_w
-        H, g = self.H, self.g
-        np.copyto(H, self.H0)
-        g.fill(0.0)
-        posture_err = np.minimum(np.maximum(q_ref[7:] - state.q[7:], -robot.posture_clamp), robot.posture_clamp)
-        g[6:nv] = -robot.posture_weight * posture_err / dt
-        M, c = rows[6:r], c[:r - 6]
-        c /= dt
-        WM = self._cost_w[:r - 6, None] * M
-        H += M.T @ WM
-        g += WM.T @ c
-        # (9e) ‖λ̇ − (λ_target − λ)/dt‖²_w on the λ̇ diagonal (w = 0 for free effectors)
-        lam = state.wrenches
-        H.flat[self._wrench_diag] += self._wrench_weight
-        g[nv:] -= self._wrench_weight * (self._wrench_target - lam) / dt
-        # (9k) polytopes at the predicted wrench: C λ̇ ≥ −(C λ + c)/dt; free effectors' rows stay in [−1, 1]
-        l[n:] = -(self._polytope_all @ lam + self._polytope_offset) / dt
-        l[self._free_rows] = -1.0
-        # (9i, 9l) joint positions and velocities as box bounds on v
-        qj = state.q[7:]
-        self.l_box[6:nv] = np.minimum(np.maximum(self._neg_velocity_limit, (robot.position_lower - qj) / dt), 0.0)
-        self.u_box[6:nv] = np.maximum(np.minimum(robot.velocity_limit, (robot.position_upper - qj) / dt), 0.0)
-        self._A_j, self._F_j = A_j, F_j
+        tp, tR = self._target_views(contacts, frozen, targets)
+        F = eq.residual
+        retargeting_qp_data(self.dt, F, eq.d_residual_dq, eq.d_residual_dlambda.T, state.q, state.wrenches, q_ref,
+                            tuple(eq.jacobians_world.values()), self._positions, self._rotations, tp, tR,
+                            self._in_contact, self._kernel_layout, self._pose_clamp, self._joint_consts,
+                            self.H0, self._cost_w, self._polytope_all, self._polytope_offset, self._free_rows,
+                            self._wrench_weight, self._wrench_target,
+                            self.H, self.g, self.A, self.b, self.C, self.l, self.u, self.l_box, self.u_box,
+                            self._rows, self._cost_c, self._WM, self._HM, self._gM, self._work)
+        self.base_residual[:] = F[:6]
+        self._A_j, self._F_j = self.A_full[6:], F[6:]
+
+    def _target_views(self, contacts, frozen, targets) -> tuple[tuple, tuple]:
+        """Per effector, the target's (position, rotation) arrays: the frozen pose in contact, else the
+        processed command. Views of the ``pin.SE3`` objects, re-taken only when an object changes."""
+        poses = tuple([frozen[e.name] if contacts[e.name].in_contact else targets[e.name]
+                       for e in self.effectors])
+        if len(poses) != len(self._target_poses) or any(a is not b for a, b in zip(poses, self._target_poses)):
+            self._target_poses = poses
+            self._target_arrays = (tuple([p.translation for p in poses]), tuple([p.rotation for p in poses]))
+        return self._target_arrays
 
     @property
     def initialised(self) -> bool:

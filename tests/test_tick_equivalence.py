@@ -8,6 +8,15 @@ Each shortcut must give the reference's numbers bit for bit (``assert_array_equa
   only the point-contact frames: equal to RNEA with a list of ``Force.Zero()`` per joint and every
   frame placed (the previous expression, kept below as the reference).
 
+The compiled kernels (``controller/kernels.py``, numba) sum in another order than NumPy/BLAS, so they
+are checked to ``RTOL`` = 1e-12 relative: ``|kernel − reference| ≤ RTOL · max|reference|`` per array,
+infinite entries equal, on the inputs of a few hundred recorded ticks (a moving free hand, a point
+contact enabled, pushed and disabled, with its unloading and removal):
+
+- ``retargeting_qp_data`` against ``RetargetingQP.build``'s NumPy body (``reference_build`` below);
+- ``log3`` / ``clamp_norm3`` against ``pin.log3`` / ``geometry.clamp_norm`` (within 10⁻² rad of π, where
+  the logarithm is ill-conditioned: to 1e-12/√(π − θ), and no worse than Pinocchio as a rotation).
+
 Whole runs were compared by a script against main (wall_push and contact_switch with the SEIKO
 Controller, hand_push kinematic, 2–2.5 s each: desired and measured wrench logs, q^d, τ^d, base
 height): each branch run bit-identical to one of main's own run-to-run variants (docs/benchmarks.md).
@@ -20,6 +29,24 @@ import pinocchio as pin
 
 import controller
 from controller.equilibrium import static_residual
+from controller.geometry import clamp_norm, rotation_error
+
+RTOL = 1e-12
+
+
+def assert_close(got, ref, what="", floor=0.0):
+    """``|got − ref| ≤ RTOL · max(max|ref|, floor)`` (finite entries; infinite ones equal). ``floor``:
+    the scale of the terms an entry is a difference of, where that difference may vanish (a pose
+    error is a difference of unit-size rotation entries and positions: ``floor = 1/dt``)."""
+    got, ref = np.asarray(got, float), np.asarray(ref, float)
+    assert got.shape == ref.shape, what
+    inf = ~np.isfinite(ref)
+    np.testing.assert_array_equal(got[inf], ref[inf], err_msg=what)
+    fin = ~inf
+    if fin.any():
+        scale = max(float(np.abs(ref[fin]).max()), floor, 1e-300)
+        err = float(np.abs(got[fin] - ref[fin]).max())
+        assert err <= RTOL * scale, f"{what}: max |diff| {err:.3e} > {RTOL:g} × {scale:.3e}"
 
 
 def reference_static_residual(robot, q, wrenches, contact_rotations, active=None):
@@ -72,3 +99,147 @@ def test_static_residual_equals_the_previous_expression(robot):
         active = None if k % 3 == 0 else rng.random(len(robot.effectors)) < 0.7
         np.testing.assert_array_equal(static_residual(robot, q, w, rotations, active),
                                       reference_static_residual(robot, q, w, rotations, active))
+
+
+def reference_build(qp, eq, state, contacts, frozen, targets, q_ref):
+    """``RetargetingQP.build`` as it was in NumPy (before issue 18's kernel), on ``qp``'s buffers,
+    with the equilibrium model ``eq`` already evaluated at ``state.q`` (the expression the kernel replaces)."""
+    robot, dt, nv, n = qp.robot, qp.dt, qp.robot.nv, qp.robot.n
+    in_contact = tuple([contacts[e.name].in_contact for e in qp.effectors])
+    if in_contact != qp._structure:
+        qp._set_structure(in_contact)
+    F = eq.residual
+    A_full = qp.A_full                                           # (nv, nx)
+    A_full[:, :nv] = eq.d_residual_dq
+    A_full[:, nv:] = eq.d_residual_dlambda
+    A_j, F_j = A_full[6:], F[6:]
+    A, b, C, l, u = qp.A, qp.b, qp.C, qp.l, qp.u
+    rows, c = qp._rows, qp._cost_c
+    A[:6] = A_full[:6]
+    b[:6] = -F[:6]
+    C[:n] = A_j
+    l[:n] = (qp._neg_torque_limit - F_j) / dt
+    u[:n] = (robot.torque_limit - F_j) / dt
+    c[:n] = F_j
+    r = nv
+    for (e, sl, _, rs), contact in zip(qp._layout, in_contact):
+        J = eq.jacobians_world[e.name]
+        placement = eq.placements[e.name]
+        row = 6 + sl.start
+        if contact:
+            s = contacts[e.name]
+            target = frozen[e.name]
+            e_p = target.translation - placement.translation
+            e_R = rotation_error(target.rotation, placement.rotation)
+            if e.kind == "plane":
+                A[row:row + 6, :nv] = J
+                b[row:row + 3] = e_p
+                b[row + 3:row + 6] = e_R
+            else:
+                A[row:row + 3, :nv] = J[:3]
+                b[row:row + 3] = e_p
+                rows[r:r + 3, :nv] = J[3:]
+                c[r - 6:r - 3] = -clamp_norm(e_R, e.pose_clamp[1])
+                r += 3
+            qp._wrench_weight[sl] = s.wrench_weight()
+            qp._wrench_target[sl] = s.wrench_target()
+            qp._polytope_offset[rs.start - n] = -s.f_min
+            qp._polytope_offset[rs.start - n + 1] = s.f_max
+        else:
+            target = targets[e.name]
+            rows[r:r + 6, :nv] = J
+            c[r - 6:r - 3] = -clamp_norm(target.translation - placement.translation, e.pose_clamp[0])
+            c[r - 3:r] = -clamp_norm(rotation_error(target.rotation, placement.rotation), e.pose_clamp[1])
+            r += 6
+    b /= dt
+    H, g = qp.H, qp.g
+    np.copyto(H, qp.H0)
+    g.fill(0.0)
+    posture_err = np.minimum(np.maximum(q_ref[7:] - state.q[7:], -robot.posture_clamp), robot.posture_clamp)
+    g[6:nv] = -robot.posture_weight * posture_err / dt
+    M, c = rows[6:r], c[:r - 6]
+    c /= dt
+    WM = qp._cost_w[:r - 6, None] * M
+    H += M.T @ WM
+    g += WM.T @ c
+    lam = state.wrenches
+    H.flat[qp._wrench_diag] += qp._wrench_weight
+    g[nv:] -= qp._wrench_weight * (qp._wrench_target - lam) / dt
+    l[n:] = -(qp._polytope_all @ lam + qp._polytope_offset) / dt
+    l[qp._free_rows] = -1.0
+    qj = state.q[7:]
+    qp.l_box[6:nv] = np.minimum(np.maximum(qp._neg_velocity_limit, (robot.position_lower - qj) / dt), 0.0)
+    qp.u_box[6:nv] = np.maximum(np.minimum(robot.velocity_limit, (robot.position_upper - qj) / dt), 0.0)
+    return r
+
+
+def recorded_retargeting_ticks(robot, ticks=400):
+    """A Retargeter driven through a moving free hand and a point contact enabled, pushed (30 N) and
+    disabled; yields before each build's inputs are consumed (via a wrapped ``build``)."""
+    rt = controller.Retargeter(robot)
+    twin = controller.retargeting.RetargetingQP(robot)
+    seen = []
+    build = rt.qp.build
+
+    def checked_build(state, contacts, frozen, targets, q_ref, kinematics_done=False):
+        build(state, contacts, frozen, targets, q_ref, kinematics_done)
+        r = reference_build(twin, rt.qp.eq, state, contacts, frozen, targets, q_ref)
+        seen.append((r, tuple(s.phase for s in contacts.values())))
+        for name in ("H", "g", "A", "b", "C", "l", "u", "l_box", "u_box"):
+            assert_close(getattr(rt.qp, name), getattr(twin, name), f"tick {len(seen)} {name}",
+                         floor=1.0 / robot.dt if name == "b" else 0.0)
+        assert_close(rt.qp._rows[6:r], twin._rows[6:r], f"tick {len(seen)} stacked rows")
+
+    rt.qp.build = checked_build
+    rt.set_contact("left_hand", True, normal=[-1.0, 0.0, 0.0])
+    rt.move("right_hand", delta=[0.15, -0.05, 0.1], orientation=[0.0, 0.2, 0.0, 0.98], speed=0.1)
+    for k in range(ticks):
+        if k == 120:
+            rt.push("left_hand", 30.0)
+        if k == 220:
+            rt.set_contact("left_hand", False)
+        rt.step()
+    return seen
+
+
+def test_retargeting_kernel_equals_the_numpy_build(robot):
+    """H, g, A, b, C, l, u and the box bounds (QP units: 1/s², N/s, …) of 400 recorded ticks, 1e-12 relative."""
+    seen = recorded_retargeting_ticks(robot)
+    assert len(seen) == 400
+    phases = {p for _, ph in seen for p in ph}
+    assert {controller.switching.Phase.ENABLED, controller.switching.Phase.DISABLING} <= phases, phases
+    assert len({r for r, _ in seen}) >= 2            # free and enabled point-contact row layouts both seen
+
+
+def test_log3_and_clamp_norm_kernels(robot):
+    """rad: random rotations, small angles (1e-9…1e-3 rad) and angles within 1e-2 of π; clamp_norm with
+    in-radius, scaled, infinite and NaN vectors."""
+    from controller.kernels import clamp_norm3, rotation_error3
+
+    rng = np.random.default_rng(3)
+    work, out = np.zeros((3, 3)), np.zeros(3)
+    angles = np.concatenate([rng.uniform(0, np.pi, 200), 10.0 ** rng.uniform(-9, -3, 100),
+                             np.pi - 10.0 ** rng.uniform(-8, -2, 100)])
+    for theta in angles:
+        axis = rng.normal(size=3)
+        axis /= np.linalg.norm(axis)
+        R = pin.Quaternion(*rng.normal(size=4)).normalized().matrix()
+        R_target = pin.exp3(theta * axis) @ R
+        rotation_error3(R_target, R, work, out)
+        ref = rotation_error(R_target, R)
+        err = np.abs(out - ref).max()
+        if theta < np.pi - 1e-2:
+            assert err <= 1e-12 * max(np.abs(ref).max(), 1e-300) + 1e-15, (theta, out, ref)
+        else:
+            # near π the logarithm is ill-conditioned (Pinocchio's branch there is accurate to the square
+            # root of its nominal precision): the kernel's vector maps back onto R_target Rᵀ no worse than
+            # Pinocchio's (within 1e-11), and the vectors agree to 1e-12 relative times 1/√(π − θ)
+            D = R_target @ R.T
+            assert np.abs(pin.exp3(out) - D).max() <= np.abs(pin.exp3(ref) - D).max() + 1e-11, theta
+            assert err <= 1e-12 * np.abs(ref).max() / np.sqrt(np.pi - theta), (theta, out, ref)
+    vectors = [rng.normal(size=3) * s for s in (1e-3, 0.1, 1.0, 10.0)] + [np.zeros(3), np.array([1e200, 0, 1e199]),
+               np.array([np.inf, -1.0, -np.inf]), np.array([np.nan, 0.0, 1.0])]
+    for v in vectors:
+        for radius in (0.05, 0.5):
+            clamp_norm3(v, radius, -1.0, out)
+            np.testing.assert_allclose(out, -clamp_norm(v, radius), rtol=1e-15, atol=0.0)
