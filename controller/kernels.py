@@ -18,7 +18,7 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def log3(R: np.ndarray, out: np.ndarray) -> None:
     """``out = log(R)`` (rad): the axis-angle vector of a rotation matrix, as Pinocchio's ``log3``.
 
@@ -59,7 +59,7 @@ def log3(R: np.ndarray, out: np.ndarray) -> None:
         out[2] = t * (R[1, 0] - R[0, 1])
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def rotation_error3(R_target: np.ndarray, R: np.ndarray, work: np.ndarray, out: np.ndarray) -> None:
     """``out = log(R_target Rᵀ)`` (rad, world frame); ``work`` is a 3×3 scratch matrix."""
     for i in range(3):
@@ -68,7 +68,7 @@ def rotation_error3(R_target: np.ndarray, R: np.ndarray, work: np.ndarray, out: 
     log3(work, out)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def clamp_norm3(v: np.ndarray, radius: float, sign: float, out: np.ndarray) -> None:
     """``out = sign · clamp_norm(v, radius)`` for a 3-vector ``v`` (any unit; ``out`` may be ``v``).
 
@@ -96,13 +96,13 @@ def clamp_norm3(v: np.ndarray, radius: float, sign: float, out: np.ndarray) -> N
     out[0], out[1], out[2] = x0 * s, x1 * s, x2 * s
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _maximum(a: float, b: float) -> float:
     """``np.maximum`` on two floats (NaN propagates)."""
     return a if a >= b or a != a else b
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _minimum(a: float, b: float) -> float:
     """``np.minimum`` on two floats (NaN propagates)."""
     return a if a <= b or a != a else b
@@ -242,3 +242,112 @@ def retargeting_qp_data(dt, F, dF_dq, dF_dlam_T, q, lam, q_ref,
         l_box[6 + i] = _minimum(_maximum(-vl, (joint_consts[1, i] - qj) / dt), 0.0)
         u_box[6 + i] = _maximum(_minimum(vl, (joint_consts[2, i] - qj) / dt), 0.0)
     return r
+
+
+@njit(cache=True)
+def controller_qp_data(dt, K, K_inv, q_desired, offset, q, G, dF_dq, dF_dlam_T, target_rates, torque_bound,
+                       wrench_weight, H_diag0, row_weights, jacobians, positions, rotations,
+                       target_positions, target_rotations, mode, layout, w_dt, consts,
+                       A_j, S, WS, z, H, g, A, b, C, l, u, r, off, theta, tau, work):
+    """The SEIKO Controller's QP data (paper eq. 11), written in place; what
+    :meth:`controller.seiko_controller.SeikoController.step` computed with NumPy (kept in the tests).
+
+    Inputs: ``dt`` (s); joint stiffness ``K`` (N·m/rad) and ``1/K``; ``q_desired``, ``q`` (the flexible
+    posture q̃) (nq); command offset ``offset`` δ (n, rad); the equilibrium model at q̃: ``G`` (F, nv),
+    ``dF_dq`` (nv × nv), ``dF_dlam_T`` (m × nv); ``target_rates`` Δλ_effort/dt (m); ``torque_bound``
+    τ̃max (n, N·m); ``wrench_weight`` (m), ``H_diag0`` (nx), ``row_weights`` (one per stacked row);
+    per effector (tuples, config order): LWA Jacobian, world position and rotation, target position
+    and rotation (frozen pose in contact, retargeted pose when free with a target); ``mode`` (0 free
+    without target, 1 free with target, 2 enabled contact); ``layout`` (is a plane, first wrench
+    component, first stacked row); ``w_dt`` (−w/dt per pose row, 6 per effector); ``consts`` = [position
+    lower (rad), upper (rad)] (2 × n) then ``[w_rate, w_offset, δmax]`` in ``consts[2, :3]``.
+
+    Outputs: ``A_j`` (n × nx), stacked rows ``S`` and weighted ``WS``, right-hand sides ``z``, the QP
+    ``H, g, A, b, C, l, u``, and ``r`` = K⁻¹ G_j/dt (rad/s), ``off`` = δ + dt r (rad), ``θ`` (rad),
+    ``τ`` (N·m) for the integration after the solve. ``work``: 5 × 3 scratch. Returns the rows used.
+    """
+    nv = G.shape[0]
+    n = nv - 6
+    m = target_rates.shape[0]
+    nx = nv + m
+    w_rate, w_off, off_max = consts[2, 0], consts[2, 1], consts[2, 2]
+    for i in range(n):
+        theta[i] = q_desired[7 + i] + offset[i]                    # θ = q^d_j + δ
+        tau[i] = K[i] * (theta[i] - q[7 + i])                      # τ = K (θ − q̃_j)
+        Gj = G[6 + i] - tau[i]
+        for j in range(nv):
+            A_j[i, j] = dF_dq[6 + i, j]
+        for j in range(m):
+            A_j[i, nv + j] = dF_dlam_T[j, 6 + i]
+        A_j[i, 6 + i] += K[i]
+        for j in range(nx):
+            S[i, j] = K_inv[i] * A_j[i, j]                         # M = K⁻¹ A_j
+        r[i] = K_inv[i] * Gj / dt
+        off[i] = offset[i] + dt * r[i]
+        z[i] = w_rate * r[i]                                       # (11e)
+        z[i] += (w_off * dt) * off[i]                              # (11d)
+        # (11h) command limits on θ + dt δ̇ and |δ + dt δ̇| ≤ δmax; (11i) torques within ±τ̃max
+        base = theta[i] + dt * r[i]
+        lc = _maximum(consts[0, i] - base, -off_max - off[i])
+        uc = _minimum(consts[1, i] - base, off_max - off[i])
+        l[i] = _minimum(lc, uc)
+        u[i] = uc
+        lt = -torque_bound[i] - tau[i] - Gj
+        ut = torque_bound[i] - tau[i] - Gj
+        l[n + i] = _minimum(lt, ut)
+        u[n + i] = ut
+        for j in range(nx):
+            C[i, j] = S[i, j] * dt
+            C[n + i, j] = A_j[i, j] * dt
+        C[n + i, 6 + i] -= dt * K[i]
+    e = work[0, :3]
+    W3 = work[2:5, :3]
+    for i in range(6):                                             # (11f) base rows
+        for j in range(nv):
+            A[i, j] = dF_dq[i, j]
+        for j in range(m):
+            A[i, nv + j] = dF_dlam_T[j, i]
+        b[i] = -G[i]
+    rows = n
+    for k in range(len(jacobians)):
+        if mode[k] == 0:
+            continue
+        J = jacobians[k]
+        p = positions[k]
+        tp = target_positions[k]
+        plane = layout[k, 0] == 1
+        size = 6 if plane else 3
+        if plane:
+            rotation_error3(target_rotations[k], rotations[k], W3, e)
+        if mode[k] == 1:                                           # (11c) free effector on X^d
+            row = layout[k, 2]
+            for a in range(size):
+                for j in range(nv):
+                    S[row + a, j] = J[a, j]
+            for a in range(3):
+                z[row + a] = (tp[a] - p[a]) * w_dt[k, a]
+                if plane:
+                    z[row + 3 + a] = e[a] * w_dt[k, 3 + a]
+            rows = max(rows, row + size)
+        else:                                                      # (11g) enabled contact at its frozen pose
+            row = 6 + layout[k, 1]
+            for a in range(size):
+                for j in range(nv):
+                    A[row + a, j] = J[a, j]
+            for a in range(3):
+                b[row + a] = tp[a] - p[a]
+                if plane:
+                    b[row + 3 + a] = e[a]
+    for i in range(b.shape[0]):
+        b[i] /= dt                                                 # the free rows' zeros stay zero
+    for i in range(rows):
+        w = row_weights[i]
+        for j in range(nx):
+            WS[i, j] = w * S[i, j]
+    np.dot(S[:rows].T, WS[:rows], H)
+    np.dot(S[:rows].T, z[:rows], g)
+    for i in range(nx):
+        H[i, i] += H_diag0[i]
+    for j in range(m):
+        g[nv + j] -= wrench_weight[j] * target_rates[j]
+    return rows

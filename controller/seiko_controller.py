@@ -24,6 +24,7 @@ from controller.dense_qp import DenseQP
 from controller.equilibrium import EquilibriumModel
 from controller.errors import SolverError
 from controller.geometry import rotation_error
+from controller.kernels import controller_qp_data
 from controller.robot import Robot
 
 
@@ -40,6 +41,7 @@ class SeikoController:
         self.slices = robot.wrench_slices()
         self.effectors = list(robot.effectors.values())
         self.K = robot.stiffness.copy()
+        self._index = {e.name: i for i, e in enumerate(robot.effectors.values())}
         self.K_inv = 1.0 / self.K
         self.eq = EquilibriumModel(robot)
         self.n_eq = 6 + m
@@ -64,6 +66,25 @@ class SeikoController:
         self._A_j_diag = self.A_j.reshape(-1)[6::self.nx + 1][:n]
         self._C_diag = self.C.reshape(-1)[n * self.nx + 6::self.nx + 1][:n]
         self._layout_key = None
+        # inputs and outputs of the compiled assembly (controller/kernels.py)
+        k = len(self.effectors)
+        placements = [self.eq.placements[e.name] for e in self.effectors]   # live views of the model data
+        self._positions = tuple([p.translation for p in placements])
+        self._rotations = tuple([p.rotation for p in placements])
+        self._mode = np.zeros(k, np.int64)
+        self._kernel_layout = np.zeros((k, 3), np.int64)
+        self._kernel_layout[:, 0] = [e.kind == "plane" for e in self.effectors]
+        self._kernel_layout[:, 1] = [self.slices[e.name].start for e in self.effectors]
+        self._w_dt = np.zeros((k, 6))
+        self._target_p: list = list(self._positions)
+        self._target_R: list = list(self._rotations)
+        self._consts = np.zeros((3, n))
+        self._consts[0], self._consts[1] = robot.position_lower, robot.position_upper
+        self._consts[2, :3] = c.weight_command_rate, c.weight_command_offset, c.max_command_offset
+        self._row_weights_flat = np.zeros(len(self._S))
+        self._r, self._off = np.zeros(n), np.zeros(n)
+        self._theta, self._tau = np.zeros(n), np.zeros(n)
+        self._work = np.zeros((5, 3))
         self.qp = d.qp      # the ProxSuite object (settings, results)
         # state
         self.q = robot.q_default.copy()
@@ -252,6 +273,18 @@ class SeikoController:
         self._rows = row
         self._S[n:].fill(0.0)
         self._row_weights = np.concatenate(weights)[:, None]
+        self._row_weights_flat[:row] = self._row_weights[:, 0]
+        self._mode.fill(0)
+        self._target_p, self._target_R = list(self._positions), list(self._rotations)
+        for name, _, _, p_frozen, R_frozen, _, _ in self._contacts_on:
+            i = self._index[name]
+            self._mode[i] = 2
+            self._target_p[i], self._target_R[i] = p_frozen, np.asfortranarray(R_frozen)
+        for name, rows, _, w_dt, _, _ in self._free_rows:
+            i = self._index[name]
+            self._mode[i] = 1
+            self._kernel_layout[i, 2] = rows.start
+            self._w_dt[i, :w_dt.size] = w_dt
         self._free_components = ~np.repeat(self.active, [e.size for e in self.effectors])
         self._layout_key = (self.active.tobytes(), tuple(free_targets))
         self.dense.refresh_preconditioner()      # the problem's structure changed
@@ -280,65 +313,19 @@ class SeikoController:
         eq.update(self.q, self.wrenches, self.rotations, self.active)
         if self._layout_key != (self.active.tobytes(), tuple(free_targets)):
             self._set_layout(free_targets)
-        theta = q_desired[7:] + self.offset                    # θ = q^d_j + δ (rad)
-        tau = self.K * (theta - self.q[7:])                    # τ = K (θ − q̃_j) (N·m)
-        G = eq.residual                                        # G = F − [0; τ]: base rows G_b = F_b
-        G_j = G[6:] - tau
-        # A_j = ∂G_j/∂[q̃, λ̃] = [∂F_j/∂q + [0 K], ∂F_j/∂λ]  (n × nx)
-        A_j = self.A_j
-        A_j[:, :nv] = eq.d_residual_dq[6:]
-        A_j[:, nv:] = eq.d_residual_dlambda[6:]
-        self._A_j_diag += self.K
-        # δ̇ = M x + r  (eq. 7), M = K⁻¹ A_j: the first n rows of S
-        S, z = self._S, self._z
-        M = np.multiply(self._K_inv_col, A_j, out=S[:n])
-        r = self.K_inv * G_j / dt
-        off = self.offset + dt * r                             # δ + dt r (rad)
-        np.multiply(c.weight_command_rate, r, out=z[:n])       # (11e)
-        z[:n] += (c.weight_command_offset * dt) * off          # (11d)
-        for name, rows, plane, w_dt, p, R in self._free_rows:  # (11c) free effectors on X^d
+        target_p, target_R = self._target_p, self._target_R
+        for name, _, _, _, _, _ in self._free_rows:             # (11c) free effectors on X^d
             target = free_targets[name]
-            S[rows, :nv] = eq.jacobians_world[name][:rows.stop - rows.start]
-            e = z[rows]
-            np.subtract(target.translation, p, out=e[:3])
-            if plane:
-                e[3:] = rotation_error(target.rotation, R)
-            e *= w_dt
-        rows = self._rows
-        WS = np.multiply(self._row_weights, S[:rows], out=self._WS[:rows])
-        H, g = self.H, self.g
-        np.matmul(S[:rows].T, WS, out=H)
-        self._H_diag += self._H_diag0
-        np.matmul(S[:rows].T, z[:rows], out=g)
-        g[nv:] -= self.wrench_weight * target_rates
-        # (11f) base rows of the linearised equilibrium; (11g) enabled contacts stay at the frozen pose
-        A, b = self.A, self.b
-        A[:6, :nv] = eq.d_residual_dq[:6]
-        A[:6, nv:] = eq.d_residual_dlambda[:6]
-        np.negative(G[:6], out=b[:6])
-        for name, sl, plane, p_frozen, R_frozen, p, R in self._contacts_on:
-            A[6 + sl.start:6 + sl.stop, :nv] = eq.jacobians_world[name][:sl.stop - sl.start]
-            np.subtract(p_frozen, p, out=b[6 + sl.start:9 + sl.start])
-            if plane:
-                b[9 + sl.start:6 + sl.stop] = rotation_error(R_frozen, R)
-        b /= dt                                                # the free rows' zeros stay zero
-        # (11h) command limits on θ + dt δ̇ and |δ + dt δ̇| ≤ δmax, both bounds on dt·M x
-        C, l, u = self.C, self.l, self.u
-        np.multiply(M, dt, out=C[:n])
-        base = theta + dt * r
-        l_c, u_c, l_t, u_t = l[:n], u[:n], l[n:], u[n:]
-        np.maximum(np.subtract(robot.position_lower, base, out=l_c), self._neg_offset_max - off, out=l_c)
-        np.minimum(np.subtract(robot.position_upper, base, out=u_c), c.max_command_offset - off, out=u_c)
-        np.minimum(l_c, u_c, out=l_c)
-        # (11i) τ⁺ = τ + G_j + dt (A_j x − K ṽ_j) within ±τ̃max
-        np.multiply(A_j, dt, out=C[n:])
-        self._C_diag -= self._dt_K
-        np.negative(torque_bound, out=l_t)
-        l_t -= tau
-        l_t -= G_j
-        np.subtract(torque_bound, tau, out=u_t)
-        u_t -= G_j
-        np.minimum(l_t, u_t, out=l_t)
+            i = self._index[name]
+            target_p[i], target_R[i] = target.translation, target.rotation
+        controller_qp_data(dt, self.K, self.K_inv, q_desired, self.offset, self.q, eq.residual, eq.d_residual_dq,
+                           eq.d_residual_dlambda.T, target_rates, torque_bound, self.wrench_weight, self._H_diag0,
+                           self._row_weights_flat, tuple(eq.jacobians_world.values()), self._positions,
+                           self._rotations, tuple(target_p), tuple(target_R), self._mode, self._kernel_layout,
+                           self._w_dt, self._consts, self.A_j, self._S, self._WS, self._z, self.H, self.g,
+                           self.A, self.b, self.C, self.l, self.u, self._r, self._off, self._theta, self._tau,
+                           self._work)
+        M, r = self._S[:n], self._r
         dq = self.dense
         dq.solve()                       # warm; once cold if that fails
         self.last_iterations = dq.iterations

@@ -243,3 +243,101 @@ def test_log3_and_clamp_norm_kernels(robot):
         for radius in (0.05, 0.5):
             clamp_norm3(v, radius, -1.0, out)
             np.testing.assert_allclose(out, -clamp_norm(v, radius), rtol=1e-15, atol=0.0)
+
+
+def reference_controller_data(ctrl, q_desired, target_rates, free_targets, torque_bound):
+    """``SeikoController.step``'s NumPy assembly of (11) before issue 18's kernel, into new arrays, from
+    ``ctrl``'s state, its equilibrium model (evaluated at q̃) and its layout (the expression the kernel
+    replaces). Returns the dict of QP data and the integration terms (M, r)."""
+    robot, dt, nv, n = ctrl.robot, ctrl.dt, ctrl.nv, ctrl.n
+    c = robot.control
+    eq = ctrl.eq
+    A, b = np.zeros_like(ctrl.A), np.zeros_like(ctrl.b)
+    for i, e in enumerate(ctrl.effectors):      # the layout's rows: a free effector's λ̃̇ = 0
+        sl = ctrl.slices[e.name]
+        if not ctrl.active[i]:
+            A[6 + sl.start:6 + sl.stop, nv + sl.start:nv + sl.stop] = np.eye(e.size)
+    S, z = np.zeros_like(ctrl._S), np.zeros_like(ctrl._z)
+    A_j = np.zeros_like(ctrl.A_j)
+    theta = q_desired[7:] + ctrl.offset
+    tau = ctrl.K * (theta - ctrl.q[7:])
+    G = eq.residual
+    G_j = G[6:] - tau
+    A_j[:, :nv] = eq.d_residual_dq[6:]
+    A_j[:, nv:] = eq.d_residual_dlambda[6:]
+    A_j[np.arange(n), 6 + np.arange(n)] += ctrl.K
+    M = np.multiply(ctrl._K_inv_col, A_j, out=S[:n])
+    r = ctrl.K_inv * G_j / dt
+    off = ctrl.offset + dt * r
+    np.multiply(c.weight_command_rate, r, out=z[:n])
+    z[:n] += (c.weight_command_offset * dt) * off
+    for name, rows, plane, w_dt, p, R in ctrl._free_rows:
+        target = free_targets[name]
+        S[rows, :nv] = eq.jacobians_world[name][:rows.stop - rows.start]
+        e = z[rows]
+        np.subtract(target.translation, p, out=e[:3])
+        if plane:
+            e[3:] = rotation_error(target.rotation, R)
+        e *= w_dt
+    rows = ctrl._rows
+    WS = ctrl._row_weights * S[:rows]
+    H = S[:rows].T @ WS
+    H[np.diag_indices(ctrl.nx)] += ctrl._H_diag0
+    g = S[:rows].T @ z[:rows]
+    g[nv:] -= ctrl.wrench_weight * target_rates
+    A[:6, :nv] = eq.d_residual_dq[:6]
+    A[:6, nv:] = eq.d_residual_dlambda[:6]
+    np.negative(G[:6], out=b[:6])
+    for name, sl, plane, p_frozen, R_frozen, p, R in ctrl._contacts_on:
+        A[6 + sl.start:6 + sl.stop, :nv] = eq.jacobians_world[name][:sl.stop - sl.start]
+        np.subtract(p_frozen, p, out=b[6 + sl.start:9 + sl.start])
+        if plane:
+            b[9 + sl.start:6 + sl.stop] = rotation_error(R_frozen, R)
+    b /= dt
+    C, l, u = np.zeros_like(ctrl.C), np.zeros_like(ctrl.l), np.zeros_like(ctrl.u)
+    np.multiply(M, dt, out=C[:n])
+    base = theta + dt * r
+    l_c, u_c, l_t, u_t = l[:n], u[:n], l[n:], u[n:]
+    np.maximum(np.subtract(robot.position_lower, base, out=l_c), ctrl._neg_offset_max - off, out=l_c)
+    np.minimum(np.subtract(robot.position_upper, base, out=u_c), c.max_command_offset - off, out=u_c)
+    np.minimum(l_c, u_c, out=l_c)
+    np.multiply(A_j, dt, out=C[n:])
+    C[n + np.arange(n), 6 + np.arange(n)] -= ctrl._dt_K
+    np.negative(torque_bound, out=l_t)
+    l_t -= tau
+    l_t -= G_j
+    np.subtract(torque_bound, tau, out=u_t)
+    u_t -= G_j
+    np.minimum(l_t, u_t, out=l_t)
+    return {"H": H, "g": g, "A": A, "b": b, "C": C, "l": l, "u": u}, M, r
+
+
+def test_controller_kernel_equals_the_numpy_assembly(robot):
+    """The SEIKO Controller's H, g, A, b, C, l, u and its integration terms M (1), r (rad/s) on the
+    recorded ticks of contact_switch in closed loop (MuJoCo; both feet and the right hand in contact,
+    the left hand free with its retargeted target, the right foot unloading from 1.0 s), 1e-12 relative."""
+    from server.runner import ScenarioRunner
+
+    runner = ScenarioRunner("contact_switch", robot=robot, controller="seiko", meshes=False)
+    ctrl = runner.pipeline.control.controller
+    step, solve = ctrl.step, ctrl.dense.solve
+    captured, checked = {}, []
+
+    def recording_step(q_desired, target_rates, free_targets, torque_bound, integrate=True):
+        captured.update(args=(q_desired.copy(), target_rates.copy(), dict(free_targets), torque_bound.copy()))
+        return step(q_desired, target_rates, free_targets, torque_bound, integrate)
+
+    def checked_solve(*a, **k):
+        ref, M, r = reference_controller_data(ctrl, *captured["args"])
+        for name, value in ref.items():
+            assert_close(getattr(ctrl, name), value, f"tick {len(checked)} {name}",
+                         floor=1.0 / robot.dt if name == "b" else 0.0)
+        assert_close(ctrl._S[:robot.n], M, f"tick {len(checked)} M")
+        assert_close(ctrl._r, r, f"tick {len(checked)} r")
+        checked.append(tuple(ctrl.active))
+        return solve(*a, **k)
+
+    ctrl.step, ctrl.dense.solve = recording_step, checked_solve
+    runner.run(duration=1.3)
+    assert len(checked) >= 600
+    assert any(not all(a) for a in checked)          # a free effector with a target was seen
