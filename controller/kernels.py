@@ -5,9 +5,15 @@ reference, in ``tests/test_tick_equivalence.py`` (1e-12 relative on recorded tic
 write into preallocated arrays the caller owns: no state lives here. Compiled machine code is cached
 next to this file (``__pycache__``) on first use, so only the first process after an install compiles.
 
-- :func:`log3`, :func:`clamp_norm3`: ``pin.log3`` and :func:`controller.geometry.clamp_norm` on
-  3-vectors, inlined into the kernels (they are not called from Python).
+- :func:`log3` / :func:`rotation_error3`, :func:`clamp_norm3`: ``pin.log3`` (``geometry.rotation_error``)
+  and :func:`controller.geometry.clamp_norm` on 3-vectors, called from the kernels below (the tick
+  does not call them from Python).
 - :func:`retargeting_qp_data`: the per-tick data of the retargeting QP (:meth:`RetargetingQP.build`).
+- :func:`controller_qp_data`: the per-tick data of the SEIKO Controller's QP (:meth:`SeikoController.step`).
+
+Compile cost (numba 0.68, this 2-core VM while loaded, stall-probe chunk 1–2 ms): the first process
+after an install compiles ≈ 30 s (retargeting) + ≈ 16 s (controller); later processes load the cache,
+but numba's first call still costs ≈ 2.5 s (docs/benchmarks.md, 2026-12-24).
 """
 
 from __future__ import annotations
