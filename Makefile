@@ -13,10 +13,17 @@ export OMP_NUM_THREADS ?= 1
 # quiet); a target's own recipe lines still run one after another, their output as it comes
 MAKEFLAGS += --jobs=2
 
+# the venv and the project with its dependencies, by uv (from PyPI into the venv: its parallel
+# downloads and installs take ≈ 45 s here against ≈ 130 s for pip, the same versions resolved;
+# docs/benchmarks.md, Test suite); by pip where uv cannot be installed
 $(BIN)/seiko: pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e ".[dev]"
+	if $(BIN)/python -m pip install --quiet "uv>=0.5"; then \
+		$(BIN)/uv pip install --quiet --python $(BIN)/python -e ".[dev]"; \
+	else \
+		echo "setup: uv not installable here, installing with pip"; \
+		$(BIN)/python -m pip install --quiet --upgrade pip && $(BIN)/python -m pip install --quiet -e ".[dev]"; \
+	fi
 	touch $(BIN)/seiko
 
 setup: $(BIN)/seiko
