@@ -211,8 +211,8 @@ def _add_live(sub: argparse._SubParsersAction) -> None:
     run.add_argument("--no-restart", action="store_true", help="do not restart a node that dies")
     run.add_argument("--no-expert", action="store_true", help=NO_EXPERT_HELP)
     run.add_argument("--realtime", choices=("auto", "fifo", "pinned", "nice", "off"), default="auto",
-                     help="scheduling of the hub, robot and control: auto (default) is nice -10 on 2 cores or "
-                          "fewer, else SCHED_FIFO 10 (printed at start with its reason)")
+                     help="scheduling of the hub, robot and control: auto (default) is ordinary priority on 2 "
+                          "cores or fewer, else SCHED_FIFO 10 (printed at start with its reason)")
     run.set_defaults(func=_live("run"))
 
     bus = sub.add_parser("bus", help="the bus hub alone: a Zenoh peer listening on loopback")

@@ -18,6 +18,7 @@ import subprocess
 import sys
 import threading
 import time
+from pathlib import Path
 
 from server.access import loopback
 
@@ -73,17 +74,42 @@ def realtime_process(policy: str = "fifo") -> str:
     if policy == "nice":
         try:
             os.setpriority(os.PRIO_PROCESS, 0, NICE)
-            return f"nice {NICE}"
+            return f"nice {NICE}" + _autogroup_nice(NICE)
         except OSError:
             pass
     return "normal priority"
 
 
-#: ``seiko run --realtime auto`` (the default) on a machine of at most this many cores: ``nice``
+AUTOGROUP = Path("/proc/sys/kernel/sched_autogroup_enabled")
+
+
+def _autogroup_nice(nice: int) -> str:
+    """Where Linux groups the CPU by session (``sched_autogroup_enabled``, the default of many
+    kernels, this machine's among them), a process's nice counts only against the processes of its
+    own session: every session's group gets an equal share first. A node that ``seiko run`` started
+    leads a session of its own, so its session's nice (``/proc/self/autogroup``) is its own nice
+    against the rest of the machine: set it too. Returns what was done, for the policy line."""
+    try:
+        enabled = AUTOGROUP.read_text().strip() == "1"
+    except OSError:
+        return ""
+    if not enabled:
+        return ""
+    if os.getsid(0) != os.getpid():         # a shell's session: its nice is not ours to change
+        return " (autogroup: not a session leader, the nice counts only inside this session)"
+    try:
+        Path("/proc/self/autogroup").write_text(f"{nice}\n")
+    except OSError:
+        return " (autogroup: the session's nice could not be set, the nice counts only inside it)"
+    return f" and autogroup nice {nice}"
+
+
+#: ``seiko run --realtime auto`` (the default) on a machine of at most this many cores: ``off``
 SMALL_MACHINE_CORES = 2
 AUTO_REASONS = {
-    "nice": ("{cores} CPU cores: nice -10, not SCHED_FIFO, which kept a browser on a 2-core machine off the CPU "
-             "(docs/benchmarks.md, Live service)"),
+    "off": ("{cores} CPU cores: ordinary priority; a loop given priority (SCHED_FIFO, or a nice -10 that counts "
+            "across sessions) kept a browser on a 2-core machine from loading the page for minutes "
+            "(docs/benchmarks.md, Live service)"),
     "fifo": "{cores} CPU cores: SCHED_FIFO 10 leaves the others a core at least",
 }
 
@@ -91,15 +117,16 @@ AUTO_REASONS = {
 def choose_realtime(requested: str, cores: int | None = None) -> tuple[str, str]:
     """The policy ``seiko run`` gives the hub, robot and control nodes, and why.
 
-    ``auto``: ``nice`` on machines of ``SMALL_MACHINE_CORES`` cores or fewer — SCHED_FIFO loop
-    processes there left a browser on the same machine without a CPU for minutes, while nice −10
-    still preempts ordinary jobs when a period starts — else ``fifo`` (the earlier default, kept where
-    it was not measured). ``fifo``, ``nice``, ``off``: as asked.
+    ``auto``: ``off`` on machines of ``SMALL_MACHINE_CORES`` cores or fewer — there SCHED_FIFO loop
+    processes left a browser on the same machine without a CPU for minutes, and so did nice −10
+    once it counted across sessions (autogroup, :func:`_autogroup_nice`; the earlier "nice" default
+    had counted only inside each node's own session, so it was ordinary priority in effect) — else
+    ``fifo`` (the earlier default, kept where it was not measured). ``fifo``, ``nice``, ``off``: as asked.
     """
     if requested != "auto":
         return requested, f"--realtime {requested}"
     cores = cores or len(os.sched_getaffinity(0))
-    policy = "nice" if cores <= SMALL_MACHINE_CORES else "fifo"
+    policy = "off" if cores <= SMALL_MACHINE_CORES else "fifo"
     return policy, "auto: " + AUTO_REASONS[policy].format(cores=cores)
 
 

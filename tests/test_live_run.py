@@ -97,12 +97,45 @@ def test_seiko_run_starts_restarts_and_stops_everything(tmp_path):
 
 
 def test_the_default_realtime_policy_follows_the_core_count():
-    """``seiko run``'s default, ``auto``: nice on 2 cores or fewer (SCHED_FIFO starved a browser on
-    the same machine: docs/benchmarks.md, Live service), SCHED_FIFO above; an explicit policy stays."""
+    """``seiko run``'s default, ``auto``: ordinary priority on 2 cores or fewer (SCHED_FIFO, and nice
+    −10 once it counted across sessions, starved a browser on the same machine: docs/benchmarks.md,
+    Live service), SCHED_FIFO above; an explicit policy stays."""
     from server.live import choose_realtime
-    assert [choose_realtime("auto", n)[0] for n in (1, 2, 3, 8)] == ["nice", "nice", "fifo", "fifo"]
+    assert [choose_realtime("auto", n)[0] for n in (1, 2, 3, 8)] == ["off", "off", "fifo", "fifo"]
     assert "2 CPU cores" in choose_realtime("auto", 2)[1]
     assert all(choose_realtime(p, 2) == (p, f"--realtime {p}") for p in ("fifo", "pinned", "nice", "off"))
+
+
+NICE_PROBE = ("import sys; from server.live import realtime_process; print(realtime_process('nice'), flush=True); "
+              "sys.stdin.read()")
+
+
+def _autogroup(pid: int) -> str:
+    return Path(f"/proc/{pid}/autogroup").read_text().strip()
+
+
+@pytest.mark.skipif(not Path("/proc/sys/kernel/sched_autogroup_enabled").exists()
+                    or Path("/proc/sys/kernel/sched_autogroup_enabled").read_text().strip() != "1"
+                    or os.geteuid() != 0, reason="needs a kernel grouping the CPU by session (autogroup) and root")
+def test_nice_counts_across_sessions_for_a_session_leader_only():
+    """Under autogroup a process's nice counts only inside its session's group. ``--realtime nice``
+    in a process that leads its own session (as ``seiko run`` starts the robot and control nodes)
+    also sets that session's nice, so −10 holds against the rest of the machine; in a process
+    inside someone else's session (a shell's) it leaves that session's nice alone and says so."""
+    for leader in (True, False):
+        child = subprocess.Popen([sys.executable, "-c", NICE_PROBE], cwd=ROOT, stdin=subprocess.PIPE,
+                                 stdout=subprocess.PIPE, text=True, start_new_session=leader)
+        try:
+            line = child.stdout.readline().strip()
+            assert os.getpriority(os.PRIO_PROCESS, child.pid) == -10, line
+            if leader:
+                assert line == "nice -10 and autogroup nice -10" and _autogroup(child.pid).endswith("nice -10")
+            else:
+                assert "not a session leader" in line, line
+                assert _autogroup(child.pid) == _autogroup(os.getpid())      # the test's own group, untouched
+        finally:
+            child.stdin.close()
+            child.wait(10)
 
 
 def test_the_fifo_path_gives_the_hub_sched_fifo_10_when_permitted(tmp_path):

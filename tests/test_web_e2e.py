@@ -473,12 +473,12 @@ def test_browser_teleoperation_end_to_end(chromium, tmp_path):
     for stale in [*ARTIFACTS.glob("web_e2e_drag_missed_*.png"), ARTIFACTS / "web_e2e_failure.png"]:
         stale.unlink(missing_ok=True)          # a previous run's
     # the README's `seiko run` (its default policy), unless that is SCHED_FIFO (pinned or not): no test
-    # but the FIFO-path one runs a real-time process, so then nice, and the log says so
+    # but the FIFO-path one runs a real-time process, so then off, and the log says so
     from server.live import choose_realtime
     default = choose_realtime("auto")
-    realtime = None if default[0] not in ("fifo", "pinned") else "nice"
+    realtime = None if default[0] not in ("fifo", "pinned") else "off"
     log(f"seiko run's default real-time policy here: {default[0]} ({default[1]}); running "
-        + ("it" if realtime is None else "--realtime nice instead"))
+        + ("it" if realtime is None else "--realtime off instead"))
     live = Live(tmp_path, realtime)
     bus = None
     page = None
