@@ -204,18 +204,15 @@ def own_stack(request, stack_pool, tmp_path_factory) -> LocalStack:
 # tests of SPREAD modules go one by one; the longest groups are sent first (HEAVY_FIRST, from the
 # measured durations in docs/benchmarks.md "Test suite"), modules not listed anywhere next (they may
 # be long), the LIGHT ones last. Then ``-m live``: the tests of real processes, sockets, the
-# browser, alone on the machine, one at a time. A module is ``live`` when marked so or when its
-# source uses one of LIVE_SIGNS, unless it is marked ``batch``: real processes that only compute (the
-# Dask grids: MuJoCo runs on a cluster's workers, no wall clock in what they assert), which share
-# the first phase's CPU like any lockstep simulation. Plain ``pytest`` runs everything in one process.
+# browser or a Dask cluster, alone on the machine, one at a time. A module is ``live`` when marked
+# so or when its source uses one of LIVE_SIGNS. Plain ``pytest`` runs everything in one process.
 LIVE_SIGNS = ("import zenoh", "server.nodes.harness", "shared_stack", "own_stack", "playwright", "import socket",
               "dask", "LocalCluster")
 SPREAD = {"test_shipped_scenarios.py", "test_cli.py", "test_scenario.py", "test_protocol.py", "test_robot.py",
           "test_sim_model.py", "test_contacts.py", "test_commands.py", "test_dense_qp.py", "test_equilibrium.py",
           "test_torque_limits.py", "test_runner.py", "test_closed_loop_faults.py", "test_mode_switch.py"}
 HEAVY_FIRST = ("test_shipped_scenarios.py", "test_paper_step_up.py", "test_paper_wall_push.py",
-               "test_paper_hand_support.py", "test_grid_engine.py", "test_grid_scheduler.py",
-               "test_paper_contact_switch.py", "test_paper_inconsistent_reference.py",
+               "test_paper_hand_support.py", "test_paper_contact_switch.py", "test_paper_inconsistent_reference.py",
                "test_paper_far_reach.py", "test_paper_torso_pushes.py", "test_switching.py", "test_retargeting.py",
                "test_runner.py", "test_cli.py", "test_sim_physics.py", "test_flexible_model.py")
 LIGHT = ("test_closed_loop_faults.py", "test_mode_switch.py", "test_equilibrium.py", "test_commands.py",
@@ -243,8 +240,7 @@ def pytest_collection_modifyitems(config, items):
     order (stable within a module)."""
     cache: dict = {}
     for it in items:
-        if it.get_closest_marker("live") is None and it.get_closest_marker("batch") is None \
-                and _is_live(it.path, cache):
+        if it.get_closest_marker("live") is None and _is_live(it.path, cache):
             it.add_marker(pytest.mark.live)
     on_stack = {it.path for it in items if {"shared_stack", "own_stack"} & set(it.fixturenames)}
     if on_stack:

@@ -20,9 +20,6 @@ import yaml
 from server.grid.results import cell_counts, read_results
 from server.grid.spec import load_grid
 
-# real processes that only compute: the suite's first phase (tests/conftest.py)
-pytestmark = pytest.mark.batch
-
 SMALL = {
     "name": "small", "seed": 3, "trials": 1,
     "rows": {"name": "speed", "label": "hand speed", "key": "sequence.speed", "unit": "cm/s", "scale": 0.01,

@@ -15,9 +15,6 @@ from server.grid.results import read_results
 from server.grid.spec import load_grid
 from server.nodes.harness import free_port
 
-# real processes that only compute: the suite's first phase (tests/conftest.py)
-pytestmark = pytest.mark.batch
-
 DASK = str(Path(sys.executable).with_name("dask"))
 
 
