@@ -211,9 +211,11 @@ LIVE_SIGNS = ("import zenoh", "server.nodes.harness", "shared_stack", "own_stack
 SPREAD = {"test_shipped_scenarios.py", "test_cli.py", "test_scenario.py", "test_protocol.py", "test_robot.py",
           "test_sim_model.py", "test_contacts.py", "test_commands.py", "test_dense_qp.py", "test_equilibrium.py",
           "test_torque_limits.py", "test_runner.py", "test_closed_loop_faults.py", "test_mode_switch.py"}
-HEAVY_FIRST = ("test_shipped_scenarios.py", "test_paper_step_up.py", "test_paper_wall_push.py",
-               "test_paper_hand_support.py", "test_paper_contact_switch.py", "test_paper_inconsistent_reference.py",
-               "test_paper_far_reach.py", "test_paper_torso_pushes.py", "test_switching.py", "test_retargeting.py",
+# longest first (groups of 45-100 s, then the sweep's tests of 3-48 s each), so no long group starts
+# last while the other worker idles (module sums of 2026-12-23's fresh clone, docs/benchmarks.md)
+HEAVY_FIRST = ("test_paper_hand_support.py", "test_paper_wall_push.py", "test_g1.py", "test_paper_step_up.py",
+               "test_paper_contact_switch.py", "test_paper_inconsistent_reference.py", "test_shipped_scenarios.py",
+               "test_paper_far_reach.py", "test_switching.py", "test_paper_torso_pushes.py", "test_retargeting.py",
                "test_runner.py", "test_cli.py", "test_sim_physics.py", "test_flexible_model.py")
 LIGHT = ("test_closed_loop_faults.py", "test_mode_switch.py", "test_equilibrium.py", "test_commands.py",
          "test_contacts.py", "test_dense_qp.py", "test_retargeting_fallback.py", "test_robot.py", "test_sim_model.py",
