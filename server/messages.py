@@ -59,6 +59,22 @@ class ControlEvent(Message):
     text: str
 
 
+# --- P/control/session -------------------------------------------------------------------------
+class SessionMessage(Message):
+    """One message of a control session's stream: ``start`` (seq 0) or ``command`` (seq 1, 2, …)."""
+
+    protocol: int
+    kind: Literal["start", "command"]
+    epoch: int                                   # the robot epoch
+    session: int                                 # the control session: new at each (re)initialisation
+    seq: int                                     # 0 (start), then +1 per accepted operator command
+    at: float                                    # s, pipeline time of the tick that first saw it (start: 0)
+    robot_time: float | None = None              # start: s, robot time of the session's first frame
+    controller: str | None = None                # start: the controller mode at the start
+    scenario: str | None = None                  # start: the control node's scenario, YAML text
+    event: dict[str, Any] | None = None          # command: the scenario event without ``at``
+
+
 # --- P/recorder/status --------------------------------------------------------------------------
 class RecorderStatus(Message):
     """Not recording: ``protocol``, ``recording`` false, ``bad_messages``; recording: also the name,
@@ -230,6 +246,8 @@ class ControlState(DesiredState):
     robot_link: Literal["ok", "lost"]
     robot_link_reason: str | None
     epoch: int | None
+    session: int | None = None                   # the control session (P/control/session), null before one
+    session_seq: int = 0                         # the last seq published on P/control/session in it
     scenario: str
     fell: bool
     robot_state: str | None
@@ -243,4 +261,4 @@ class ControlState(DesiredState):
 
 MESSAGES = {"P/control/state": ControlState, "P/control/events": ControlEvent, "P/recorder/status": RecorderStatus,
             "P/robot/info": RobotDescription, "P/robot/world": WorldMessage, "P/control/info": ControlInfo,
-            "replies": Reply}
+            "P/control/session": SessionMessage, "replies": Reply}

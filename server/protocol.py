@@ -82,7 +82,8 @@ class Keys:
         self.control_state = f"{p}/control/state"     # 50 Hz, JSON
         self.control_command = f"{p}/control/command"  # queryable, JSON
         self.control_info = f"{p}/control/info"       # queryable, JSON
-        self.control_scenario = f"{p}/control/scenario"   # queryable, JSON: this epoch's session as a scenario
+        self.control_session = f"{p}/control/session"     # on command, JSON: the control session's stream
+        self.control_session_log = f"{p}/control/session/log"   # queryable, JSON: its messages again, by seq
         self.control_events = f"{p}/control/events"   # on event, JSON
         self.recorder_request = f"{p}/recorder/request"  # queryable, JSON: start, stop, status
         self.recorder_status = f"{p}/recorder/status"  # 1 Hz + on change, JSON

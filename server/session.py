@@ -36,9 +36,10 @@ MAX_LOGGED = 100_000  # live commands kept per epoch for its scenario (later one
 LogSink = Callable[[str, str, float], None]     # (level, text, t)
 
 
-def _logged_event(at: float, raw: bytes) -> Event:
-    """A command log entry back as the scenario event it was logged from, at ``at`` s."""
-    return Event.model_validate_json(raw).model_copy(update={"at": at})
+def logged_event(at: float, raw: bytes) -> Event:
+    """A command log entry (the event's compact JSON without ``at``) back as the scenario event it
+    was logged from, at ``at`` s."""
+    return Event.model_validate_json(b'{"at":%r%s' % (at, b"," + raw[1:] if raw != b"{}" else b"}"))
 
 
 def _no_log(level: str, text: str, t: float) -> None:
@@ -74,6 +75,8 @@ class ControlSession:
         self._log: list[tuple[float, bytes]] = []   # live commands applied since the reset: (pipeline_time, JSON)
         self.commands_dropped = 0               # beyond MAX_LOGGED
         self._unstamped: list[bytes] = []       # applied since the last tick: stamped with that tick's time
+        self.commands_stamped = 0               # since the reset, kept or dropped: the last one's seq
+        self.on_stamp: Callable[[int, float, bytes], None] | None = None   # (seq, at s, JSON) of each
         self.start_mode = self.mode             # the controller mode at the reset (the scenario's ``controller``)
         self.steps = 0                          # ticks run since the reset
 
@@ -92,7 +95,7 @@ class ControlSession:
         self.commands = CommandDispatcher(self.scenario, self.retargeter, self.pipeline, self.plant)
         self._phases = {n: s.phase for n, s in self.retargeter.contacts.items()}
         self.fault = False
-        self._log, self._unstamped, self.commands_dropped = [], [], 0
+        self._log, self._unstamped, self.commands_dropped, self.commands_stamped = [], [], 0, 0
         self.steps = 0
         self.start_mode = self.mode
 
@@ -158,16 +161,28 @@ class ControlSession:
         event = as_event(cmd)
         if cmd.type == "velocity":      # a live twist's default life is the command's, not the event model's
             event = event.model_copy(update={"velocity": event.velocity.model_copy(update={"duration": cmd.duration})})
-        self._unstamped.append(event.model_dump_json(exclude_defaults=True).encode())
+        self._unstamped.append(event.model_dump_json(exclude_defaults=True, exclude={"at"}).encode())
 
     def _stamp(self, t: float) -> None:
+        """Stamp the commands applied since the last tick with ``t`` (s); each gets the next sequence
+        number of the session (1, 2, …) and is handed to :attr:`on_stamp` (the control node's
+        ``P/control/session`` stream), kept or not."""
         at = round(t, 6)
         for raw in self._unstamped:
+            self.commands_stamped += 1
             if len(self._log) < MAX_LOGGED:
                 self._log.append((at, raw))
             else:
                 self.commands_dropped += 1
+            if self.on_stamp is not None:
+                self.on_stamp(self.commands_stamped, at, raw)
         self._unstamped.clear()
+
+    def logged(self, first: int, last: int) -> list[tuple[int, float, bytes]]:
+        """``(seq, at, JSON)`` of the kept commands with sequence numbers ``first`` to ``last``
+        (inclusive; a list slice: the control node answers its ``P/control/session/log`` with it)."""
+        first = max(first, 1)
+        return [(seq, at, raw) for seq, (at, raw) in enumerate(self._log[first - 1:max(last, 0)], start=first)]
 
     @property
     def commands_logged(self) -> int:
@@ -177,21 +192,24 @@ class ControlSession:
     @property
     def command_log(self) -> list[Event]:
         """The logged live commands as scenario events, ``at`` = the pipeline time that first saw them."""
-        return [_logged_event(at, raw) for at, raw in self._log]
+        return [logged_event(at, raw) for at, raw in self._log]
 
     def log_snapshot(self) -> tuple:
-        """What :meth:`as_scenario` reads, copied (a list copy: cheap under the control node's lock);
-        the events are then built outside the lock."""
+        """What :meth:`as_scenario` reads, copied (a list copy); the events can then be built later."""
         return self.scenario, self.start_mode, list(self._log)
 
     def as_scenario(self, name: str, duration: float, description: str = "", snapshot: tuple | None = None) -> Scenario:
         """The scenario of this session since its reset: the current scenario's robot, world, model
         error, gains and initial state, the controller mode at the reset, its own (timeline) events
         and the logged live commands at their control times, ``duration`` s long. ``snapshot``: a
-        :meth:`log_snapshot` taken earlier (default: now)."""
+        :meth:`log_snapshot` taken earlier (default: now).
+
+        O(session): the live control node never builds it (the recorder builds the same scenario from
+        the ``P/control/session`` stream, :mod:`server.session_stream`); it is the in-process view of
+        the same log (tests, a lockstep caller)."""
         scenario, start_mode, log = snapshot if snapshot is not None else self.log_snapshot()
         keep = [e for e in scenario.events if e.at <= duration + 1e-9]
-        logged = [_logged_event(at, raw) for at, raw in log]
+        logged = [logged_event(at, raw) for at, raw in log]
         events = sorted(keep + logged, key=lambda e: e.at)    # stable: equal times keep their order
         return scenario.model_copy(update={
             "name": name, "description": description, "duration": max(duration, 1e-3),

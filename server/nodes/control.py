@@ -48,6 +48,7 @@ from server.descriptions import control_info
 from server.nodes.commands import LIVE_MODES, QueuedDisturbances
 from server.nodes.control_commands import CommandService
 from server.nodes.control_publisher import StatePublisher
+from server.nodes.control_session import SessionStreamer
 from server.nodes.fair_lock import FairLock
 from server.nodes.state import Timing
 from server.protocol import (
@@ -67,7 +68,7 @@ from server.session import ControlSession
 ERROR_EVENT_EVERY_S = 1.0     # s, at most one ERROR event per second for a run of failing ticks or initialisations
 
 
-class ControlNode(CommandService, StatePublisher):
+class ControlNode(CommandService, StatePublisher, SessionStreamer):
     """Estimation, retargeting and controller on the bus. ``run(stop)`` until the event is set."""
 
     def __init__(self, bus: Bus, robot, *, mode: str = "seiko", scenario: Scenario | None = None,
@@ -116,6 +117,8 @@ class ControlNode(CommandService, StatePublisher):
         self.pub_cmd = bus.frame_publisher(self.keys.robot_commands)
         self.pub_state = bus.json_publisher(self.keys.control_state)
         self.pub_events = bus.json_publisher(self.keys.control_events)
+        self.pub_session = bus.json_publisher(self.keys.control_session)
+        self._init_session_stream()
         self._subs = [s.declare_subscriber(self.keys.robot_status, lambda smp: self.robot_status.put(
                           smp.payload.to_bytes())),
                       s.declare_subscriber(self.keys.recorder_status, lambda smp: self.recorder_status.put(
@@ -123,7 +126,7 @@ class ControlNode(CommandService, StatePublisher):
         self._servers = [serve_queries(s, self.keys.control_command, self._command, "control commands"),
                          serve_queries(s, f"{self.keys.prefix}/control/stats", self._stats_query, "stats"),
                          serve_queries(s, self.keys.control_info, lambda q: self.control_info, "control info"),
-                         serve_queries(s, self.keys.control_scenario, self.session_scenario, "session scenario")]
+                         serve_queries(s, self.keys.control_session_log, self.session_log_query, "session log")]
 
     # --- (re)initialisation ---------------------------------------------------------------------
     def _initialise(self, epoch: int) -> bool:
@@ -150,6 +153,7 @@ class ControlNode(CommandService, StatePublisher):
         self.epoch, self.ticks, self.fell = epoch, 0, False
         self._init_failed_epoch = None
         self.t_init = self.m.time
+        self._new_session(epoch)
         self._event("INFO", f"robot epoch {epoch}: control (re)initialised from the measured posture "
                             f"({self.pipeline.mode}, scenario {self.scenario.name})")
         gc.freeze()            # long-lived objects out of the collector's way (a full pass is ~150 ms)

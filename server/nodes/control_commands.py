@@ -136,37 +136,6 @@ class CommandService:
                 self.session.pipeline.control.set_mode(scenario.controller)
         return result
 
-    def session_scenario(self, query=None) -> dict:
-        """``P/control/scenario`` (payload ``{"name": NAME}``, optional): this epoch's session as a
-        scenario — the current scenario's robot, world, initial state and events, plus every accepted
-        operator command at the :attr:`server.session.ControlSession.pipeline_time` of the tick that
-        first applied it; ``duration`` = that clock now. Validated with the scenario loader
-        (:func:`server.scenario.parse_yaml`) before it is answered (``yaml``: the file's text)."""
-        from server.scenario import ScenarioError, parse_yaml
-
-        try:
-            obj = query_json(query) if query is not None else None
-        except ValueError as exc:
-            return error_reply("", f"not JSON: {exc}")
-        name = obj.get("name") if isinstance(obj, dict) else None
-        if not isinstance(name, str) or not name.strip():
-            name = "live"
-        with self.lock:
-            if self.epoch is None:
-                return error_reply("robot_link", "no robot epoch yet: nothing to replay", "unavailable")
-            snap, duration = self.session.log_snapshot(), self.session.pipeline_time
-            epoch, t_init, dropped = self.epoch, self.t_init, self.session.commands_dropped
-        scn = self.session.as_scenario(      # the events are built from the log's copy outside the lock
-            name, duration, f"Live session of robot epoch {epoch}: {len(snap[2])} operator commands "
-                            f"at their control times (seiko run; replay with seiko scenario run).", snapshot=snap)
-        text = scn.to_yaml()
-        try:
-            parse_yaml(text, self.info)
-        except ScenarioError as exc:
-            return error_reply("scenario", f"the session is not a valid scenario: {exc}", "refused")
-        return ok_reply("scenario", {"epoch": epoch, "robot_time_at_start": t_init, "duration": scn.duration,
-                                     "events": len(scn.events), "dropped": dropped, "yaml": text})
-
     def stats(self, last: int | None = None) -> dict:
         """``P/control/stats[?last=N]``: timing over the last N ticks (default 60 s of them, ms) and counters."""
         with self.lock:

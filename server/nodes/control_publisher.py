@@ -1,5 +1,6 @@
 """The control node's publisher thread: ``P/control/state`` (50 Hz and after every accepted command),
-``P/control/events``, the robot-link watch, and the forwarder of scenario disturbances.
+``P/control/events``, ``P/control/session`` (server/nodes/control_session.py), the robot-link watch,
+and the forwarder of scenario disturbances.
 
 - every 10 ms the robot link is checked (no frame for ``link_timeout`` → ``robot_link: lost``, an
   ``ERROR`` event; nothing is commanded because nothing is ticked);
@@ -60,6 +61,7 @@ class StatePublisher:
             solver = self.solver()
             extra = {"time": self.sensor_time, "control_time": self.control_time(),
                      "pipeline_time": self.session.pipeline_time, "robot_link": self.link,
+                     "session": self.session_id, "session_seq": self.session_published,
                      "robot_link_reason": self.link_reason, "epoch": self.epoch, "scenario": self.scenario.name,
                      "fell": self.fell}
         robot = self._json(self.robot_status, 1.0)
@@ -96,6 +98,7 @@ class StatePublisher:
             try:
                 while self.events:
                     Bus.put_json(self.pub_events, self.events.popleft())
+                self._flush_session()                # before the state that announces their seq
                 if woke or now >= next_state:
                     if now >= next_state:                # a fixed 50 Hz grid, extra messages on wake-ups
                         next_state = max(next_state + period, now - period)

@@ -34,17 +34,13 @@ from server.live import say
 from server.messages import ControlState, vector
 from server.nodes.commands import RECORDING_NAME
 from server.nodes.fair_lock import FairLock
+from server.nodes.recorder_session import SessionRecords
 from server.protocol import PROTOCOL, STATE_RATE_HZ, RecorderStatus, check_protocol, error_reply, ok_reply
 from server.recording import Recorder, Serve, contact_force_path
 
 DEFAULT_DIR = Path("out/recordings")
 LIVE_FLUSH_S = 0.2        # s between flushes of the served live stream (the viewer's latency)
 FLUSH_SAMPLES = round(rrd_files.FLUSH_S * STATE_RATE_HZ)   # samples: a file recording's flush at the latest
-# s between asks for the session scenario while recording, kept for a stop after the control node died
-# (`seiko run` stops the recorder first). Each answer is built from the whole session (issue 15 item 9:
-# at 5 s, 2400 logged moves made a 263 kB answer with a 26 MB allocation peak, and the control node's
-# RSS grew 1.8 MB/min; 0.9 MB in 90 s with the refresh off against 7.9 MB with it).
-SCENARIO_REFRESH_S = 60.0
 WARN_FIRST, WARN_EVERY = 10, 1000   # dropped messages: the first ones reported on stderr, then one in 1000
 
 
@@ -105,7 +101,11 @@ class LiveRecorder:
         self.across_resets = across_resets
         self.epoch, self.offset = None, 0.0
         self._last_t = -1.0                           # s on the recording's timeline
-        self.scenario_reply: dict | None = None       # the control node's last P/control/scenario answer
+        self.session: int | None = None               # the control session of the first sample: the scenario's
+        self.pipeline_time = 0.0                      # s, of the last sample of that session
+        self.session_seq = 0                          # the highest session_seq its samples announced
+        self.session_ended_at: float | None = None    # robot time s of the first sample of another session
+        self.caught_up = False                        # the missing session messages were asked for once
 
     def log_state(self, msg: dict) -> None:
         """Log one state message; :class:`BadMessage` (nothing logged) when it is malformed."""
@@ -132,6 +132,12 @@ class LiveRecorder:
         if t <= self._last_t:
             return
         self._last_t = t
+        if self.session is None:
+            self.session = state.session
+        if state.session == self.session:
+            self.pipeline_time, self.session_seq = state.pipeline_time, max(self.session_seq, state.session_seq)
+        elif self.session_ended_at is None:           # a restarted control node: a new session, same epoch
+            self.session_ended_at = msg["time"]
         self.recorder.log_state(t, state, state.solver.retargeting_ms)
         for name, force in measured.items():
             self.recorder.scalars(contact_force_path(name, "measured"), t, force)
@@ -153,8 +159,9 @@ class LiveRecorder:
                 "started": self.started}
 
 
-class RecorderNode:
-    """Subscribes to the state, truth and events; starts and stops file recordings on request."""
+class RecorderNode(SessionRecords):
+    """Subscribes to the state, truth, events and the control session; starts and stops file
+    recordings on request."""
 
     def __init__(self, bus: Bus, robot, directory: Path = DEFAULT_DIR, *, meshes: bool = True,
                  serve: Serve | None = None):
@@ -173,6 +180,7 @@ class RecorderNode:
                       for kind, k in (("state", self.keys.control_state), ("truth", self.keys.robot_truth),
                                       ("event", self.keys.control_events))]
         self.pub_status = bus.json_publisher(self.keys.recorder_status)
+        self._init_sessions()
         self._servers = [serve_queries(s, self.keys.recorder_request, self._request, "recorder")]
         if serve is not None:
             self.live = LiveRecorder(Recorder(None, robot, world=self._world(), meshes=meshes, recording_name="live",
@@ -254,32 +262,7 @@ class RecorderNode:
         rrd_files.mark_closed(rec.path)
         scenario = self.write_scenario(rec)
         self._publish_status()
-        return ok_reply("recording", {**rec.describe(), "bytes": rec.path.stat().st_size, "scenario": scenario})
-
-    # --- the session as a scenario ----------------------------------------------------------------
-    def ask_scenario(self, rec: LiveRecorder, timeout: float) -> None:
-        """Ask the control node for its session scenario (``P/control/scenario``); keep the answer
-        when it is of the recording's robot epoch."""
-        reply = self.bus.request(self.keys.control_scenario, {"name": rec.name}, timeout=timeout)
-        if reply and reply.get("ok") and (rec.epoch is None or reply["result"].get("epoch") == rec.epoch):
-            rec.scenario_reply = reply["result"]
-
-    def write_scenario(self, rec: LiveRecorder, timeout: float = 3.0) -> str | None:
-        """``<name>.yaml`` beside the recording's ``.rrd``: the control node's session scenario now
-        (else the last one it answered while recording, e.g. at a shutdown where the control node
-        went first). Returns its path, or None (reported on stderr) when there is none."""
-        try:
-            self.ask_scenario(rec, timeout)
-        except zenoh.ZError:
-            pass
-        if rec.scenario_reply is None:
-            say("recorder", f"{rec.path.name}: no session scenario from the control node; no .yaml written")
-            return None
-        path = rec.path.with_suffix(".yaml")
-        tmp = path.with_name(f".{path.name}.tmp")
-        tmp.write_text(rec.scenario_reply["yaml"], encoding="utf-8")
-        tmp.replace(path)
-        return str(path)
+        return ok_reply("recording", {**rec.describe(), "bytes": rec.path.stat().st_size, **scenario})
 
     def status(self) -> dict | None:
         rec = self.active
@@ -328,12 +311,11 @@ class RecorderNode:
 
     def run(self, stop: threading.Event) -> None:
         """Log the inbox one message at a time and, between any two messages, do what is due: the
-        file recording's flush (:meth:`_flush_file_if_due`), the live stream's, the scenario ask and
-        the status. Draining the whole inbox first let a backlog (after a start, or a recorder
-        behind the bus) put every flush off until the inbox emptied: seconds of logged samples in
-        memory, lost at a ``kill -9``."""
+        file recording's flush (:meth:`_flush_file_if_due`), the live stream's, a recording's catch-up
+        on its session (:meth:`catch_up`, once) and the status. Draining the whole inbox first let a
+        backlog (after a start, or a recorder behind the bus) put every flush off until the inbox
+        emptied: seconds of logged samples in memory, lost at a ``kill -9``."""
         next_status = next_flush = 0.0
-        next_scenario = time.monotonic() + SCENARIO_REFRESH_S
         self._next_file_flush = time.monotonic() + rrd_files.FLUSH_S
         while not stop.is_set():
             if self.inbox:
@@ -346,12 +328,8 @@ class RecorderNode:
                 with self.lock:
                     self.live.recorder.flush()
             rec = self.active
-            if rec is not None and time.monotonic() >= next_scenario:   # for a stop after the control node's
-                next_scenario = time.monotonic() + SCENARIO_REFRESH_S
-                try:
-                    self.ask_scenario(rec, 0.5)
-                except zenoh.ZError:
-                    return
+            if rec is not None and rec.session is not None and not rec.caught_up:
+                self.catch_up(rec)                 # a session begun before this node: its start asked once
             if time.monotonic() >= next_status:
                 next_status = time.monotonic() + 1.0
                 try:
