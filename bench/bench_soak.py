@@ -15,7 +15,9 @@ turn, over the bus like the API node does) and once a minute records
 
 At the end: a table, each node's growth after the warm-up (``--warmup`` minutes; RSS at the last
 minute against the RSS at the end of the warm-up, percent, and the least-squares slope in MB/min),
-the control node's command log (``P/control/scenario``: events kept, dropped) and the stall probe
+the session scenario the recorder writes at the stop of its recording (``P/recorder/request`` stop:
+events, seq ranges missing, messages asked again; built by the recorder from ``P/control/session``,
+not by the control node) and the stall probe
 of :mod:`bench.machine` before and after (the machine is shared: timings beside a large
 ``lost_fraction`` are low). ``--json PATH`` also writes every number.
 """
@@ -145,10 +147,14 @@ def main(argv=None) -> int:
                 print(json.dumps(row), flush=True)
             operator.stop.set()
             operator.thread.join(10.0)
-            scenario = bus.request(bus.keys.control_scenario, {"name": "soak"}, timeout=30.0) or {}
-            command_log = {k: (scenario.get("result") or {}).get(k) for k in ("events", "dropped")}
-            if not scenario.get("ok"):
-                command_log["error"] = scenario.get("error") or "no reply within 30 s"
+            seq = (stack.wait_state(bus) or {}).get("session_seq")
+            t_stop = time.perf_counter()
+            stop = bus.request(bus.keys.recorder_request, {"action": "stop"}, timeout=60.0) or {}
+            command_log = {k: (stop.get("result") or {}).get(k) for k in
+                           ("scenario_events", "scenario_missing", "scenario_recovered")}
+            command_log.update(control_session_seq=seq, stop_s=round(time.perf_counter() - t_stop, 2))
+            if not stop.get("ok"):
+                command_log["error"] = stop.get("error") or "no reply within 60 s"
             refusals = operator.refusals
     probe_after = machine.stall_probe()
     minutes = [r["minute"] for r in rows]
@@ -165,7 +171,7 @@ def main(argv=None) -> int:
               f"{r['late_periods']:>6} {r['commands_ok']:>6} {r['commands_refused']:>7} {r['load_average_1min']:>5}")
     print(f"\ngrowth after {args.warmup:g} min of warm-up: " +
           "; ".join(f"{n} {g['percent']}% ({g['MB_per_min']} MB/min)" for n, g in result["growth"].items()))
-    print(f"command log (P/control/scenario): {command_log}")
+    print(f"session scenario (recorder stop): {command_log}")
     print(f"stall probe before: {probe_before}\nstall probe after:  {probe_after}")
     if args.json:
         args.json.write_text(json.dumps(result, indent=2))

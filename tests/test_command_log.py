@@ -88,3 +88,78 @@ def test_logged_commands_come_back_equal(robot, obj):
         if key != "type":
             assert tuple(getattr(action, key)) == tuple(value) if isinstance(value, list) else \
                 getattr(action, key) == value, key
+
+
+def _stream(s: ControlSession, epoch: int = 7, session: int = 11) -> list[bytes]:
+    """The P/control/session messages the control node publishes for this session (server.session_stream)."""
+    from server.session_stream import command_message, start_message
+    out = [start_message(epoch, session, 0.5, s.start_mode, s.scenario)]
+    s.on_stamp = lambda seq, at, raw: out.append(command_message(epoch, session, seq, at, raw))
+    return out
+
+
+def _commands(robot, s: ControlSession) -> None:
+    """Five accepted commands over 4 ticks (two in one tick), kinematic."""
+    objs = [{"type": "move", "effector": "left_hand", "delta": [0.0, 0.0, 0.02]},
+            {"type": "velocity", "effector": "right_hand", "linear": [0.0, 0.0, 0.01], "duration": 0.5},
+            {"type": "move", "effector": "right_hand", "position": [0.3, -0.3, 1.0], "speed": 0.1},
+            {"type": "override_force", "forces": {}},
+            {"type": "move", "effector": "left_hand", "delta": [0.0, 0.0, -0.02]}]
+    for k, obj in enumerate(objs):
+        s.command(parse_command(obj), s.pipeline_time)
+        if k != 2:
+            s.step(None, s.pipeline_time)
+
+
+def test_the_stream_rebuilds_the_control_nodes_own_session_scenario(robot):
+    """The recorder's scenario from the P/control/session messages (SessionLog) equals the control
+    node's own log's (ControlSession.as_scenario): same events, same times (both exact: one stamp)."""
+    import json
+
+    from server.messages import SessionMessage
+    from server.scenario import RobotInfo
+    from server.session_stream import SessionLog
+    s = _session(robot)
+    stream = _stream(s)
+    _commands(robot, s)
+    log = SessionLog(7, 11)
+    for raw in stream:
+        assert log.add(SessionMessage.model_validate(json.loads(raw))) == []
+    duration = s.pipeline_time
+    mine = log.scenario("x", duration, RobotInfo.from_robot(robot))
+    ref = s.as_scenario("x", duration)
+    assert [e.kind for e in mine.events] == [e.kind for e in ref.events] and len(ref.events) == 5
+    assert [e.at for e in mine.events] == [e.at for e in ref.events]
+    assert [e.model_dump() for e in mine.events] == [e.model_dump() for e in ref.events]
+    assert (mine.duration, mine.controller, mine.initial) == (ref.duration, ref.controller, ref.initial)
+    assert log.missing() == [] and "INCOMPLETE" not in mine.description
+
+
+def test_a_lost_message_is_a_reported_gap_and_the_rest_still_loads(robot):
+    """Seq 3 lost (and no control node to ask again): missing() names it, the YAML holds the other
+    commands at their times and says INCOMPLETE in its description; a lost last message is a gap
+    once a state announces its seq; a lost start message leaves no scenario."""
+    import json
+
+    from server.messages import SessionMessage
+    from server.scenario import RobotInfo, ScenarioError, parse_yaml
+    from server.session_stream import SessionLog
+    s = _session(robot)
+    stream = _stream(s)
+    _commands(robot, s)
+    msgs = [SessionMessage.model_validate(json.loads(raw)) for raw in stream]
+    log = SessionLog(7, 11)
+    gaps = [log.add(m) for m in msgs if m.seq not in (3, 5)]
+    assert gaps == [[], [], [], [[3, 3]]]
+    log.announce(5)                                    # P/control/state: session_seq 5
+    assert log.missing() == [[3, 3], [5, 5]]
+    scn = log.scenario("x", s.pipeline_time, RobotInfo.from_robot(robot))
+    assert [e.at for e in scn.events] == [m.at for m in msgs if m.seq in (1, 2, 4)]
+    assert "INCOMPLETE: 2 operator commands missing (seq 3, 5)" in scn.description
+    assert parse_yaml(scn.to_yaml(), RobotInfo.from_robot(robot)).events == scn.events
+    headless = SessionLog(7, 11)
+    for m in msgs[1:]:
+        headless.add(m)
+    assert headless.missing() == [[0, 0]]
+    with pytest.raises(ScenarioError, match="start message"):
+        headless.scenario("x", 1.0)

@@ -21,6 +21,7 @@ from server.messages import (
     RecorderStatus,
     Reply,
     RobotDescription,
+    SessionMessage,
     WorldMessage,
 )
 
@@ -96,6 +97,7 @@ def test_every_key_of_the_docs_is_in_the_models_and_back():
     _compare(RobotDescription, _json_block("### `P/robot/info`"), "P/robot/info", problems)
     _compare(Reply, _json_block("## Teleop commands (`P/control/command`)"), "reply", problems)
     _compare(ControlState, _json_block("## Control state (`P/control/state`)"), "P/control/state", problems)
+    _compare(SessionMessage, _json_block("**The session stream.**"), "P/control/session", problems)
     for key, model in (("P/control/events", ControlEvent), ("P/recorder/status", RecorderStatus),
                        ("P/robot/world", WorldMessage), ("P/control/info", ControlInfo)):
         names, fields = _table_names(key), set(model.model_fields)
@@ -138,8 +140,11 @@ def test_real_node_messages_parse_with_the_models(robot):
     with Bus("bus", prefix, listen=[endpoint]), Bus("robot", prefix, connect=[endpoint]) as rbus, \
             Bus("control", prefix, connect=[endpoint]) as cbus, Bus("", prefix, connect=[endpoint]) as bus:
         events: list[dict] = []
+        stream: list[dict] = []
         sub = bus.session.declare_subscriber(bus.keys.control_events,
                                              lambda s: events.append(json.loads(s.payload.to_bytes())))
+        sub_session = bus.session.declare_subscriber(bus.keys.control_session,
+                                                     lambda s: stream.append(json.loads(s.payload.to_bytes())))
         nodes = [RobotNode(rbus, robot, scn), ControlNode(cbus, robot, scenario=scn)]
         stops = [threading.Event() for _ in nodes]
         threads = [threading.Thread(target=n.run, args=(e,), daemon=True) for n, e in zip(nodes, stops, strict=True)]
@@ -183,7 +188,17 @@ def test_real_node_messages_parse_with_the_models(robot):
             assert any("command: move" in e["text"] for e in events), events
             for e in list(events):
                 ControlEvent.model_validate(e)
+            while time.monotonic() < deadline + 5 and not any(m.get("kind") == "command" for m in stream):
+                time.sleep(0.05)
+            (move,) = [SessionMessage.model_validate(m) for m in stream if m.get("kind") == "command"]
+            assert move.seq == 1 and move.event == {"move": {"effector": "left_hand", "delta": [0.0, 0.0, 0.01]}}
+            assert move.session == nodes[1].session_id and move.at >= 0.0
+            log = bus.request(bus.keys.control_session_log, {"session": move.session, "from": 0, "to": 0}, timeout=10.0)
+            start = SessionMessage.model_validate(log["result"]["messages"][0])
+            assert start.kind == "start" and start.scenario.startswith("name: hand_support_disturbance")
+            assert ControlState.model_validate(nodes[1].state()).session_seq == 1
         finally:
+            sub_session.undeclare()
             sub.undeclare()
             for e in stops:
                 e.set()

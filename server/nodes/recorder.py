@@ -8,6 +8,17 @@ a scenario run (``contacts/<e>/force/desired``, ``effectors/<e>/position/target`
 (``out/recordings`` by default) as ``<name>.rrd``; start and stop through ``P/recorder/request``
 (the control node forwards the ``recording`` teleop command there).
 
+Session scenarios (:mod:`server.nodes.recorder_session`): the node also subscribes to the control
+session stream (``P/control/session``: a start message, then one message per accepted operator
+command with its pipeline time and a sequence number), from its own start and recording or not. At
+the stop of a file recording it builds that recording's control session as a scenario from what it
+received (:class:`server.session_stream.SessionLog`) and writes ``<name>.yaml`` beside the ``.rrd``;
+the control node builds nothing for it (issue 15 item 9: the periodic ``P/control/scenario`` ask,
+O(session) on the 500 Hz node, is gone). Messages it lacks — lost on the bus, or sent before this
+recorder started — are asked again from ``P/control/session/log`` (once while recording, once at
+the stop); what is still missing is left out of the YAML and listed in the stop reply
+(``scenario_missing``), its description and on stderr.
+
 With ``--rerun-serve`` the node also streams the live state, for as long as it runs, to Rerun's
 gRPC server and the web viewer bundled in the wheel (a second Recorder whose sink is
 ``server.recording.Serve`` instead of a file; the same entity paths; flushed every 0.2 s).

@@ -94,6 +94,9 @@ class SessionRecords:
             log.announce(rec.session_seq)
             missing = log.missing()
         if missing:
+            say("recorder", f"recording {rec.name}: control session {rec.session}: messages seq "
+                            f"{', '.join(f'{a}-{b}' for a, b in missing)} not received (sent before this recorder "
+                            "started, or lost on the bus); asked again from the control node")
             self.fetch_missing(log, 2.0, tail=False)
 
     def write_scenario(self, rec, timeout: float = 3.0) -> dict:
