@@ -23,10 +23,14 @@ pytestmark = [pytest.mark.timeout(400), pytest.mark.live]
 TICK_S = 0.002
 
 
-def _move(bus, dz: float) -> None:
+def _move(bus, dz: float) -> int:
+    """1, or 0 when this move replaced a queued one before the loop's next tick (``coalesced``: that
+    one is never applied nor logged), so that the sum over the moves is the number the control node
+    applied and logged."""
     r = bus.request(bus.keys.control_command, {"type": "move", "effector": "left_hand", "delta": [0.0, 0.0, dz]},
                     timeout=10)
     assert r and r["ok"], r
+    return 0 if r["result"].get("coalesced") else 1
 
 
 def _control_log(bus, session: int) -> list[dict]:
@@ -71,8 +75,9 @@ def test_the_recorders_yaml_is_the_control_nodes_session_even_across_a_recorder_
             st.wait_alive(bus, "recorder", timeout=90)
             r = bus.request(bus.keys.recorder_request, {"action": "start", "name": "first"}, timeout=20)
             assert r and r["ok"], r
+            applied = 0
             for k in range(4):
-                _move(bus, 0.01 * (-1) ** k)
+                applied += _move(bus, 0.01 * (-1) ** k)
                 time.sleep(0.2)
             time.sleep(0.5)
             first = _stop(bus)
@@ -80,24 +85,23 @@ def test_the_recorders_yaml_is_the_control_nodes_session_even_across_a_recorder_
             log = _control_log(bus, session)
             n = _same_events(first["scenario"], log, robot)
             print("first recording:", {k: v for k, v in first.items() if k.startswith("scenario")}, n, "commands")
-            assert first["scenario_missing"] == [] and n == 4
+            assert first["scenario_missing"] == [] and n == applied >= 1
 
             st.stop("recorder", sig=signal.SIGKILL)                   # two commands it never receives
-            _move(bus, 0.01)
-            _move(bus, -0.01)
+            lost = _move(bus, 0.01) + _move(bus, -0.01)
             st.start("recorder", "--recordings-dir", str(recordings), "--no-meshes", name="recorder2")
             st.wait_alive(bus, "recorder", timeout=90)
             r = bus.request(bus.keys.recorder_request, {"action": "start", "name": "second"}, timeout=20)
             assert r and r["ok"], r
             time.sleep(1.0)
-            _move(bus, 0.01)
+            last = _move(bus, 0.01)
             time.sleep(0.5)
             second = _stop(bus)
             assert st.wait_state(bus)["session"] == session
             log = _control_log(bus, session)
-            n = _same_events(second["scenario"], log, robot)           # the session since its start: 7
+            n = _same_events(second["scenario"], log, robot)           # the session since its start
             print("second recording:", {k: v for k, v in second.items() if k.startswith("scenario")}, n, "commands")
-            assert n == 7 and second["scenario_missing"] == []
-            assert second["scenario_recovered"] == 1 + 6               # the start and seq 1-6, asked again
+            assert n == applied + lost + last and second["scenario_missing"] == []
+            assert second["scenario_recovered"] == 1 + applied + lost   # the start and every earlier command
             text = st.log("recorder2")
             assert "asked again from the control node" in text, text[-2000:]

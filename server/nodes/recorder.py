@@ -52,6 +52,7 @@ from server.recording import Recorder, Serve, contact_force_path
 DEFAULT_DIR = Path("out/recordings")
 LIVE_FLUSH_S = 0.2        # s between flushes of the served live stream (the viewer's latency)
 FLUSH_SAMPLES = round(rrd_files.FLUSH_S * STATE_RATE_HZ)   # samples: a file recording's flush at the latest
+STOP_DRAIN_S = 10.0        # s a stop waits for the inbox received before it to be logged
 WARN_FIRST, WARN_EVERY = 10, 1000   # dropped messages: the first ones reported on stderr, then one in 1000
 
 
@@ -186,6 +187,7 @@ class RecorderNode(SessionRecords):
         self.bad_messages = 0                      # bus messages dropped as malformed (see _log)
         self.changed = threading.Event()
         self._next_file_flush = 0.0                # time.monotonic() s of the file recording's next flush
+        self._running = False                      # run() is logging the inbox
         s = bus.session
         self._subs = [s.declare_subscriber(k, lambda smp, kind=kind: self._queue(kind, smp))
                       for kind, k in (("state", self.keys.control_state), ("truth", self.keys.robot_truth),
@@ -265,6 +267,13 @@ class RecorderNode(SessionRecords):
         return ok_reply("recording", self.active.describe())
 
     def stop(self) -> dict:
+        """Stop the file recording once the node's loop has logged what it had received before the
+        stop (at most :data:`STOP_DRAIN_S` s: a recorder behind a loaded machine's bus would lose the
+        end of the session from its ``.rrd`` otherwise), then write its scenario."""
+        if self._running and self.active is not None:
+            drained = threading.Event()
+            self.inbox.append(("drained", drained))
+            drained.wait(STOP_DRAIN_S)
         with self.lock:
             rec, self.active = self.active, None
         if rec is None:
@@ -328,9 +337,14 @@ class RecorderNode(SessionRecords):
         emptied: seconds of logged samples in memory, lost at a ``kill -9``."""
         next_status = next_flush = 0.0
         self._next_file_flush = time.monotonic() + rrd_files.FLUSH_S
+        self._running = True
         while not stop.is_set():
             if self.inbox:
-                self._log(*self.inbox.popleft())
+                kind, raw = self.inbox.popleft()
+                if kind == "drained":                  # a stop waits for this point (stop())
+                    raw.set()
+                else:
+                    self._log(kind, raw)
             else:
                 time.sleep(0.005)
             self._flush_file_if_due()
@@ -347,6 +361,7 @@ class RecorderNode(SessionRecords):
                     self._publish_status()
                 except zenoh.ZError:
                     return
+        self._running = False
         with self.lock:
             for rec in (self.active, self.live):
                 if rec is not None:
