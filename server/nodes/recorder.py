@@ -354,7 +354,8 @@ class RecorderNode(SessionRecords):
                     self.live.recorder.flush()
             rec = self.active
             if rec is not None and rec.session is not None and not rec.caught_up:
-                self.catch_up(rec)                 # a session begun before this node: its start asked once
+                rec.caught_up = True               # asked once, off this loop (the flushes go on meanwhile)
+                threading.Thread(target=self.catch_up, args=(rec,), name="catch-up", daemon=True).start()
             if time.monotonic() >= next_status:
                 next_status = time.monotonic() + 1.0
                 try:

@@ -87,8 +87,7 @@ class SessionRecords:
                 first += PAGE
 
     def catch_up(self, rec) -> None:
-        """Once per recording, from the node's loop: the messages of its session this node lacks."""
-        rec.caught_up = True
+        """Once per recording, on a thread of its own: the messages of its session this node lacks."""
         with self._slock:
             log = self._session_log(rec.epoch, rec.session)
             log.announce(rec.session_seq)
