@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import threading
+import time
 
 import zenoh
 
@@ -25,6 +26,7 @@ from server.scenario import RobotInfo, ScenarioError
 from server.session_stream import PAGE, SessionLog
 
 KEEP_SESSIONS = 3          # recent control sessions kept besides the one a recording holds
+CATCH_UP_TRIES, CATCH_UP_TIMEOUT_S = 10, 5.0   # a recording's asks for its session's missing messages
 
 
 class SessionRecords:
@@ -87,18 +89,26 @@ class SessionRecords:
                 first += PAGE
 
     def catch_up(self, rec) -> None:
-        """Once per recording, on a thread of its own: the messages of its session this node lacks."""
-        with self._slock:
-            log = self._session_log(rec.epoch, rec.session)
-            log.announce(rec.session_seq)
-            missing = log.missing()
-        if missing:
-            say("recorder", f"recording {rec.name}: control session {rec.session}: messages seq "
-                            f"{', '.join(f'{a}-{b}' for a, b in missing)} not received (sent before this recorder "
-                            "started, or lost on the bus); asked again from the control node")
-            self.fetch_missing(log, 2.0, tail=False)
+        """On a thread of its own, once a recording has its first sample: the messages of its session
+        this node lacks (usually the start message: the recorder's warm-up outlasts the control
+        node's first frame), asked again until they came, the recording stopped, or
+        :data:`CATCH_UP_TRIES` requests of :data:`CATCH_UP_TIMEOUT_S` went unanswered (a loaded
+        control node answers late)."""
+        for attempt in range(CATCH_UP_TRIES):
+            with self._slock:
+                log = self._session_log(rec.epoch, rec.session)
+                log.announce(rec.session_seq)
+                missing = log.missing()
+            if not missing or self.active is not rec:
+                return
+            if attempt == 0:
+                say("recorder", f"recording {rec.name}: control session {rec.session}: messages seq "
+                                f"{', '.join(f'{a}-{b}' for a, b in missing)} not received (sent before this "
+                                "recorder started, or lost on the bus); asked again from the control node")
+            self.fetch_missing(log, CATCH_UP_TIMEOUT_S, tail=False)
+            time.sleep(1.0)
 
-    def write_scenario(self, rec, timeout: float = 3.0) -> dict:
+    def write_scenario(self, rec, timeout: float = 5.0) -> dict:
         """``<name>.yaml`` beside the recording's ``.rrd``: its control session as a scenario
         (:meth:`server.session_stream.SessionLog.scenario`), ``duration`` the pipeline time of its
         last sample. Returns the stop reply's ``scenario`` (path or None), ``scenario_events``,
