@@ -14,9 +14,8 @@ import signal
 import time
 
 import pytest
-from conftest import settled
+from test_recording_crash import recording_stack, start_recording
 
-from server.nodes.harness import LocalStack
 from server.scenario import load_scenario
 
 pytestmark = [pytest.mark.timeout(400), pytest.mark.live]
@@ -65,43 +64,33 @@ def _stop(bus) -> dict:
 
 
 def test_the_recorders_yaml_is_the_control_nodes_session_even_across_a_recorder_crash(tmp_path, robot):
-    recordings = tmp_path / "recordings"
-    with LocalStack(tmp_path / "logs") as st:
-        st.start("robot")
-        st.start("control")
-        st.start("recorder", "--recordings-dir", str(recordings), "--no-meshes")
-        with st.client() as bus:
-            st.wait_state(bus, settled, timeout=90)
-            st.wait_alive(bus, "recorder", timeout=90)
-            r = bus.request(bus.keys.recorder_request, {"action": "start", "name": "first"}, timeout=20)
-            assert r and r["ok"], r
-            applied = 0
-            for k in range(4):
-                applied += _move(bus, 0.01 * (-1) ** k)
-                time.sleep(0.2)
-            time.sleep(0.5)
-            first = _stop(bus)
-            session = st.wait_state(bus)["session"]
-            log = _control_log(bus, session)
-            n = _same_events(first["scenario"], log, robot)
-            print("first recording:", {k: v for k, v in first.items() if k.startswith("scenario")}, n, "commands")
-            assert first["scenario_missing"] == [] and n == applied >= 1
+    with recording_stack(tmp_path, "first") as (st, bus, _, recordings):
+        applied = 0
+        for k in range(4):
+            applied += _move(bus, 0.01 * (-1) ** k)
+            time.sleep(0.2)
+        time.sleep(0.5)
+        first = _stop(bus)
+        session = st.wait_state(bus)["session"]
+        log = _control_log(bus, session)
+        n = _same_events(first["scenario"], log, robot)
+        print("first recording:", {k: v for k, v in first.items() if k.startswith("scenario")}, n, "commands")
+        assert first["scenario_missing"] == [] and n == applied >= 1
 
-            st.stop("recorder", sig=signal.SIGKILL)                   # two commands it never receives
-            lost = _move(bus, 0.01) + _move(bus, -0.01)
-            st.start("recorder", "--recordings-dir", str(recordings), "--no-meshes", name="recorder2")
-            st.wait_alive(bus, "recorder", timeout=90)
-            r = bus.request(bus.keys.recorder_request, {"action": "start", "name": "second"}, timeout=20)
-            assert r and r["ok"], r
-            time.sleep(1.0)
-            last = _move(bus, 0.01)
-            time.sleep(0.5)
-            second = _stop(bus)
-            assert st.wait_state(bus)["session"] == session
-            log = _control_log(bus, session)
-            n = _same_events(second["scenario"], log, robot)           # the session since its start
-            print("second recording:", {k: v for k, v in second.items() if k.startswith("scenario")}, n, "commands")
-            assert n == applied + lost + last and second["scenario_missing"] == []
-            assert second["scenario_recovered"] == 1 + applied + lost   # the start and every earlier command
-            text = st.log("recorder2")
-            assert "asked again from the control node" in text, text[-2000:]
+        st.stop("recorder", sig=signal.SIGKILL)                   # two commands it never receives
+        lost = _move(bus, 0.01) + _move(bus, -0.01)
+        st.start("recorder", "--recordings-dir", str(recordings), "--no-meshes", name="recorder2")
+        st.wait_alive(bus, "recorder", timeout=90)
+        start_recording(bus, "second")
+        time.sleep(1.0)
+        last = _move(bus, 0.01)
+        time.sleep(0.5)
+        second = _stop(bus)
+        assert st.wait_state(bus)["session"] == session
+        log = _control_log(bus, session)
+        n = _same_events(second["scenario"], log, robot)           # the session since its start
+        print("second recording:", {k: v for k, v in second.items() if k.startswith("scenario")}, n, "commands")
+        assert n == applied + lost + last and second["scenario_missing"] == []
+        assert second["scenario_recovered"] == 1 + applied + lost   # the start and every earlier command
+        text = st.log("recorder2")
+        assert "asked again from the control node" in text, text[-2000:]
