@@ -26,7 +26,16 @@ $(BIN)/seiko: pyproject.toml
 	fi
 	touch $(BIN)/seiko
 
-setup: $(BIN)/seiko
+# the numba kernels of the tick (controller/kernels.py) compiled once here, into their cache
+# (controller/__pycache__), by a short lockstep run of both controllers: the first process to tick
+# would otherwise compile them itself (≈ 15 s here), every test worker and node at once
+$(VENV)/.kernels: $(BIN)/seiko controller/kernels.py
+	OPENBLAS_NUM_THREADS=1 $(BIN)/python -c "from server.runner import ScenarioRunner; \
+		[ScenarioRunner(s, controller=c, meshes=False).run(duration=0.1) for s, c in \
+		 (('wall_push', 'seiko'), ('hand_push', 'kinematic'), ('g1/wall_push', 'seiko'))]"
+	touch $@
+
+setup: $(BIN)/seiko $(VENV)/.kernels
 
 ## Start the app: simulated robot, 500 Hz control loop, web UI and HTTP API on loopback (prints the URLs)
 run: setup
