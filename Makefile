@@ -15,27 +15,32 @@ MAKEFLAGS += --jobs=2
 
 # the venv and the project with its dependencies, by uv (from PyPI into the venv: its parallel
 # downloads and installs take ≈ 45 s here against ≈ 130 s for pip, the same versions resolved;
-# docs/benchmarks.md, Test suite); by pip where uv cannot be installed
+# docs/benchmarks.md, Test suite); by pip where uv cannot be installed. Compiled to bytecode at
+# install, as pip does and uv does not by default: where PYTHONDONTWRITEBYTECODE is set (this
+# machine's image sets it) no process would write a .pyc, and each would compile every module it
+# imports from source (`import server.api` 3.8 s instead of 2.1 s here, `import numba` 2.0 s / 0.7 s)
 $(BIN)/seiko: pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	if $(BIN)/python -m pip install --quiet "uv>=0.5"; then \
-		$(BIN)/uv pip install --quiet --python $(BIN)/python -e ".[dev]"; \
+		$(BIN)/uv pip install --quiet --compile-bytecode --python $(BIN)/python -e ".[dev]"; \
 	else \
 		echo "setup: uv not installable here, installing with pip"; \
 		$(BIN)/python -m pip install --quiet --upgrade pip && $(BIN)/python -m pip install --quiet -e ".[dev]"; \
 	fi
 	touch $(BIN)/seiko
 
-# the numba kernels of the tick (controller/kernels.py) compiled once here, into their cache
-# (controller/__pycache__), by a short lockstep run of both controllers: the first process to tick
-# would otherwise compile them itself (≈ 15 s here), every test worker and node at once
-$(VENV)/.kernels: $(BIN)/seiko controller/kernels.py
+# the project's own modules to bytecode (for the same reason as above) and the numba kernels of the
+# tick (controller/kernels.py) compiled once here, into their cache (controller/__pycache__), by a
+# short lockstep run of both controllers: the first process to tick would otherwise compile them
+# itself (≈ 15 s here), every test worker and node at once
+$(VENV)/.compiled: $(BIN)/seiko controller/kernels.py
+	$(BIN)/python -m compileall -q controller server sim web scenarios bench tests examples
 	OPENBLAS_NUM_THREADS=1 $(BIN)/python -c "from server.runner import ScenarioRunner; \
 		[ScenarioRunner(s, controller=c, meshes=False).run(duration=0.1) for s, c in \
 		 (('wall_push', 'seiko'), ('hand_push', 'kinematic'), ('g1/wall_push', 'seiko'))]"
 	touch $@
 
-setup: $(BIN)/seiko $(VENV)/.kernels
+setup: $(BIN)/seiko $(VENV)/.compiled
 
 ## Start the app: simulated robot, 500 Hz control loop, web UI and HTTP API on loopback (prints the URLs)
 run: setup
