@@ -98,8 +98,14 @@ def free_port() -> int:
 T0 = time.monotonic()
 
 
+LOG_FILE = ARTIFACTS / "web_e2e.log"     # the steps of this attempt; the one before in web_e2e.previous.log
+
+
 def log(text: str) -> None:
-    print(f"[e2e {time.monotonic() - T0:6.1f} s] {text}", flush=True)
+    line = f"[e2e {time.monotonic() - T0:6.1f} s] {text}"
+    print(line, flush=True)
+    with LOG_FILE.open("a", encoding="utf-8") as f:
+        f.write(line + "\n")
 
 
 def poll(pred, timeout: float, period: float = 0.2) -> bool:
@@ -470,8 +476,13 @@ def test_browser_teleoperation_end_to_end(chromium, tmp_path):
     global T0
     T0 = time.monotonic()
     ARTIFACTS.mkdir(exist_ok=True)
-    for stale in [*ARTIFACTS.glob("web_e2e_drag_missed_*.png"), ARTIFACTS / "web_e2e_failure.png"]:
-        stale.unlink(missing_ok=True)          # a previous run's
+    for stale in ARTIFACTS.glob("web_e2e_drag_missed_*.png"):
+        stale.unlink()                         # a previous run's
+    # a failed attempt's log and screenshot are kept once (a rerun would otherwise erase them)
+    for name, previous in ((LOG_FILE, "web_e2e.previous.log"), (ARTIFACTS / "web_e2e_failure.png",
+                                                                "web_e2e_failure.previous.png")):
+        if name.exists():
+            name.replace(ARTIFACTS / previous)
     # the README's `seiko run` (its default policy), unless that is SCHED_FIFO (pinned or not): no test
     # but the FIFO-path one runs a real-time process, so then off, and the log says so
     from server.live import choose_realtime
