@@ -22,7 +22,6 @@ import subprocess
 import sys
 import tempfile
 import time
-import urllib.request
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -31,17 +30,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import machine  # noqa: E402
 
 from server.live import web_available  # noqa: E402
-from server.nodes.harness import free_port  # noqa: E402
+from server.nodes.harness import api_health, free_port  # noqa: E402
 
 NODES = {"robot", "control", "recorder", "api"}
-
-
-def health(port: int) -> dict | None:
-    try:
-        with urllib.request.urlopen(f"http://127.0.0.1:{port}/api/health", timeout=2) as r:
-            return json.loads(r.read())
-    except OSError:
-        return None
 
 
 def one_start(timeout: float) -> float:
@@ -58,7 +49,7 @@ def one_start(timeout: float) -> float:
                                 start_new_session=True)
         try:
             while time.monotonic() - t0 < timeout:
-                h = health(api_port)
+                h = api_health(api_port, timeout=2.0)
                 if h and h.get("ok") and NODES <= set(h.get("nodes", ())) and h.get("robot_link") == "ok":
                     return time.monotonic() - t0
                 if proc.poll() is not None:

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import zenoh
 
-from server.protocol import DEFAULT_PORT, DEFAULT_PREFIX, Keys, dumps, loads
+from server.protocol import DEFAULT_PORT, DEFAULT_PREFIX, Keys, dumps, error_reply, loads
 
 DEFAULT_ENDPOINT = f"tcp/127.0.0.1:{DEFAULT_PORT}"
 _LOG_INIT = False
@@ -201,6 +201,18 @@ def query_json(query):
     if not text:
         return None
     return loads(text)
+
+
+def query_object(query, field: str, expected: str) -> tuple[dict | None, dict | None]:
+    """``(obj, None)`` for a query whose payload is a JSON object, else ``(None, error reply)``: "not
+    JSON" (field ``""``) or "a JSON object EXPECTED is required" naming ``field``."""
+    try:
+        obj = query_json(query)
+    except ValueError as exc:
+        return None, error_reply("", f"not JSON: {exc}")
+    if not isinstance(obj, dict):
+        return None, error_reply(field, f"a JSON object {expected} is required")
+    return obj, None
 
 
 def add_bus_arguments(p) -> None:

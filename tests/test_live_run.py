@@ -6,7 +6,6 @@ Also runs ``examples/bus_client.py`` against it (read the state, send a command,
 
 from __future__ import annotations
 
-import json
 import os
 import re
 import signal
@@ -19,18 +18,13 @@ from pathlib import Path
 import pytest
 from conftest import RERUN_ONCE
 
-from server.nodes.harness import Deadline, LocalStack, free_port
+from server.nodes.harness import Deadline, LocalStack, api_health, free_port
 
 pytestmark = [pytest.mark.timeout(300), pytest.mark.live, RERUN_ONCE]
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def health(port: int) -> dict | None:
-    try:
-        with urllib.request.urlopen(f"http://127.0.0.1:{port}/api/health", timeout=5) as r:
-            return json.loads(r.read())
-    except OSError:
-        return None
+health = api_health     # server/nodes/harness.py
 
 
 def wait_health(port: int, predicate, timeout: float = 120.0) -> dict:

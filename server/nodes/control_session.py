@@ -17,7 +17,7 @@ import random
 import threading
 from collections import deque
 
-from server.bus import query_json
+from server.bus import query_object
 from server.protocol import error_reply
 from server.session_stream import PAGE, command_message, log_reply, start_message
 
@@ -77,12 +77,9 @@ class SessionStreamer:
         with seq ``from``…``to`` (inclusive, at most :data:`PAGE`; 0 is the start message) that the
         node still holds, in a reply whose ``last`` is the session's last seq. Another session is
         ``not_found`` (its log went with the control node that ran it)."""
-        try:
-            obj = query_json(query)
-        except ValueError as exc:
-            return error_reply("", f"not JSON: {exc}")
-        if not isinstance(obj, dict):
-            return error_reply("", "a JSON object {\"session\", \"from\", \"to\"} is required")
+        obj, refusal = query_object(query, "", '{"session", "from", "to"}')
+        if refusal is not None:
+            return refusal
         for key in ("session", "from", "to"):
             if isinstance(obj.get(key), bool) or not isinstance(obj.get(key), int) or obj[key] < 0:
                 return error_reply(key, f"a non-negative integer is required, got {obj.get(key)!r}"[:200])

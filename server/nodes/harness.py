@@ -25,6 +25,7 @@ import subprocess
 import sys
 import tempfile
 import time
+import urllib.request
 import uuid
 from pathlib import Path
 
@@ -35,6 +36,16 @@ from server.bus import Bus
 STRETCH = 3.0          # a deadline grows by the measured stall up to this many times its timeout
 POLL_SLACK = 0.02      # s a poll may oversleep before the excess counts as a stall
 REALTIME_NODES = ("bus", "robot", "control")   # the nodes with a --realtime option
+
+
+def api_health(port: int, timeout: float = 5.0) -> dict | None:
+    """``GET /api/health`` of the API node on loopback ``port`` (JSON), or None when it does not answer
+    within ``timeout`` s."""
+    try:
+        with urllib.request.urlopen(f"http://127.0.0.1:{port}/api/health", timeout=timeout) as r:
+            return json.loads(r.read())
+    except OSError:
+        return None
 
 
 def free_port() -> int:

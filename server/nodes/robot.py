@@ -24,7 +24,7 @@ from collections import deque
 
 import numpy as np
 
-from server.bus import Bus, Latest, query_json, serve_queries
+from server.bus import Bus, Latest, query_json, query_object, serve_queries
 from server.command_bounds import CommandBounds, check_bounds
 from server.descriptions import mesh_files, mesh_reply, model_description, robot_description, world_message
 from server.nodes.commands import first_error
@@ -146,12 +146,9 @@ class RobotNode:
 
     # --- requests (queryable thread): validated here, executed by the loop between ticks ---
     def _request(self, query) -> dict:
-        try:
-            obj = query_json(query)
-        except ValueError as exc:
-            return error_reply("", f"not JSON: {exc}")
-        if not isinstance(obj, dict):
-            return error_reply("type", "a JSON object with a 'type' (disturbance, reset) is required")
+        obj, refusal = query_object(query, "type", "with a 'type' (disturbance, reset)")
+        if refusal is not None:
+            return refusal
         if not protocol_ok(obj.get("protocol", PROTOCOL)):
             return error_reply("protocol", f"this node speaks protocol {PROTOCOL}, got {obj.get('protocol')!r}")
         kind = obj.get("type")
