@@ -483,14 +483,12 @@ def test_browser_teleoperation_end_to_end(chromium, tmp_path):
                                                                 "web_e2e_failure.previous.png")):
         if name.exists():
             name.replace(ARTIFACTS / previous)
-    # the README's `seiko run` (its default policy), unless that is SCHED_FIFO (pinned or not): no test
-    # but the FIFO-path one runs a real-time process, so then off, and the log says so
+    # what a user gets from the README's first command: `seiko run` with its default real-time
+    # policy, whatever it is on this machine (ordinary priority on <= 2 cores), said in the log
     from server.live import choose_realtime
     default = choose_realtime("auto")
-    realtime = None if default[0] not in ("fifo", "pinned") else "off"
-    log(f"seiko run's default real-time policy here: {default[0]} ({default[1]}); running "
-        + ("it" if realtime is None else "--realtime off instead"))
-    live = Live(tmp_path, realtime)
+    log(f"seiko run's default real-time policy here: {default[0]} ({default[1]}); running it")
+    live = Live(tmp_path)
     bus = None
     page = None
     try:
