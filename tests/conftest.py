@@ -262,3 +262,26 @@ def pytest_collection_modifyitems(config, items):
         if module not in SPREAD and it.get_closest_marker("xdist_group") is None:
             it.add_marker(pytest.mark.xdist_group(module.removesuffix(".py")))
     items.sort(key=lambda it: _rank(it.path.name))
+
+
+# --- every failed attempt on record ---------------------------------------------------------------
+#: each failed attempt of a test (a failure, an error, or a failure pytest-rerunfailures then reran),
+#: its phase, duration and traceback appended here: a rerun that passes leaves no other trace of what
+#: failed (its report says only RERUN), and CI keeps the folder of a failed run
+FAILED_ATTEMPTS = Path(__file__).resolve().parents[1] / "test-artifacts" / "failed_attempts.log"
+
+
+_IN_XDIST_WORKER = []      # set by pytest_configure: a worker's reports are also written by the controller
+
+
+def pytest_configure(config):
+    _IN_XDIST_WORKER.append(hasattr(config, "workerinput"))
+
+
+def pytest_runtest_logreport(report):
+    if report.outcome not in ("failed", "rerun") or any(_IN_XDIST_WORKER):
+        return
+    FAILED_ATTEMPTS.parent.mkdir(exist_ok=True)
+    head = f"=== {report.nodeid} [{report.when}] {report.outcome} after {report.duration:.1f} s"
+    with FAILED_ATTEMPTS.open("a", encoding="utf-8") as f:
+        f.write(f"{head}\n{report.longreprtext}\n\n")

@@ -52,7 +52,7 @@ def seiko(*args, cwd: Path, timeout: float = 1200) -> subprocess.CompletedProces
 
 
 def check_results(records: list[dict], grid) -> None:
-    assert len(records) == 12
+    assert len(records) == 4 * len(grid.modes)           # 2 speeds x 2 masses per mode
     assert {(r["mode"], r["speed"], r["mass"]) for r in records} == \
         {(m.name, float(s), float(k)) for m in grid.modes for s in (10, 20) for k in (0, 12)}
     for r in records:

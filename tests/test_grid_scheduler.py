@@ -1,5 +1,9 @@
 """`seiko grid --scheduler`: the small grid submitted to a running Dask cluster, a `dask scheduler`
-and two `dask worker` processes started here on loopback (the path users with a cluster take)."""
+and two `dask worker` processes started here on loopback (the path users with a cluster take).
+
+Its ``full`` mode only (4 runs, both workers busy): the three modes' 12 runs and their outcomes are
+checked on a LocalCluster by tests/test_grid_engine.py; what is this module's own is the scheduler's
+path (the address, its workers, the resume)."""
 
 from __future__ import annotations
 
@@ -9,7 +13,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from test_grid_engine import check_results, seiko, small_grid
+from test_grid_engine import SMALL, check_results, seiko, small_grid
 
 from server.grid.results import read_results
 from server.grid.spec import load_grid
@@ -51,7 +55,7 @@ def cluster(tmp_path):
 
 @pytest.mark.timeout(1800)
 def test_grid_on_a_running_scheduler(tmp_path, cluster):
-    path = small_grid(tmp_path)
+    path = small_grid(tmp_path, modes=[SMALL["modes"][2]])
     out = seiko("grid", path, "--results", "r.jsonl", "--scheduler", cluster, "--quiet", cwd=tmp_path)
     assert out.returncode == 0, out.stderr + out.stdout
     assert f"on 2 worker(s) ({cluster})" in out.stdout

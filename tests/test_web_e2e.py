@@ -54,8 +54,14 @@ CHROMIUM = Path("/usr/bin/chromium")
 # the page's main thread, which then blocks for the whole SwiftShader frame (0.5-1 s here for the
 # robot and its ghost, once a second even when idle: viser's heartbeat) and every Playwright call
 # waited behind it (0.2-1.9 s per call, against 4-20 ms this way; docs/benchmarks.md, Test suite)
+# The page's own content (the GUI panel's DOM, the plots' 2D canvases) is rasterised on the CPU by
+# Skia, not through SwiftShader: --ignore-gpu-blocklist otherwise turns on GPU rasterisation, and the
+# emulated GPU then also draws every tile of the panel. The robot was drawn 42-54 s after opening the
+# page this way, against 89 s without (five and one loads beside `seiko run`, 2026-12-24,
+# docs/benchmarks.md "Test suite"); the WebGL scene itself still renders on SwiftShader
 CHROME_ARGS = ["--headless", "--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
-               "--ignore-gpu-blocklist", "--disable-quic", "--no-first-run",
+               "--ignore-gpu-blocklist", "--disable-gpu-rasterization", "--disable-accelerated-2d-canvas",
+               "--disable-quic", "--no-first-run",
                "--disable-background-networking", "--disable-component-update", "--disable-sync"]
 VIEW = {"width": 960, "height": 640}         # the interactive page (software WebGL: small is fast)
 README_VIEW = {"width": 1280, "height": 800}  # the second browser, which takes docs/ui.png
@@ -227,6 +233,7 @@ class Live:
                 self.proc.wait(timeout=30)
                 return
             except subprocess.TimeoutExpired:
+                log("seiko run still running 30 s after SIGTERM: SIGKILL")
                 os.killpg(self.proc.pid, signal.SIGKILL)
                 self.proc.wait(timeout=10)
         for node in self.NODES:
@@ -618,6 +625,7 @@ def test_browser_teleoperation_end_to_end(chromium, tmp_path):
                 raise
             finally:
                 browser.close()
+                log("browser closed")
     except BaseException:
         print(live.output())
         raise
@@ -625,3 +633,4 @@ def test_browser_teleoperation_end_to_end(chromium, tmp_path):
         if bus is not None:
             bus.close()
         live.stop()
+        log("seiko run stopped")
