@@ -172,8 +172,10 @@ def test_the_leftover_process_guard_sees_a_running_child_and_not_a_reaped_one():
 
     child = subprocess.Popen(["sleep", "60"])
     try:
-        deadline = time.monotonic() + 5.0   # the kernel's children list is read unfrozen: a pass may miss it
-        while (seen := live_children().get(child.pid)) is None and time.monotonic() < deadline:
+        # the kernel's children list is read unfrozen, so a pass may miss the child; and its command line
+        # reads empty until the exec has set it up (seen once, in a fresh clone's run: '' == 'sleep 60')
+        deadline = time.monotonic() + 5.0
+        while not (seen := live_children().get(child.pid)) and time.monotonic() < deadline:
             time.sleep(0.05)
         assert seen == "sleep 60"
     finally:
