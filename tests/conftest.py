@@ -271,15 +271,9 @@ def pytest_collection_modifyitems(config, items):
 FAILED_ATTEMPTS = Path(__file__).resolve().parents[1] / "test-artifacts" / "failed_attempts.log"
 
 
-_IN_XDIST_WORKER = []      # set by pytest_configure: a worker's reports are also written by the controller
-
-
-def pytest_configure(config):
-    _IN_XDIST_WORKER.append(hasattr(config, "workerinput"))
-
-
 def pytest_runtest_logreport(report):
-    if report.outcome not in ("failed", "rerun") or any(_IN_XDIST_WORKER):
+    # in an xdist worker (PYTEST_XDIST_WORKER set) not: the controller writes the same report
+    if report.outcome not in ("failed", "rerun") or os.environ.get("PYTEST_XDIST_WORKER"):
         return
     FAILED_ATTEMPTS.parent.mkdir(exist_ok=True)
     head = f"=== {report.nodeid} [{report.when}] {report.outcome} after {report.duration:.1f} s"
