@@ -55,12 +55,12 @@ scenario: setup
 chromium:
 	bash scripts/install_chromium.sh
 
-## Set up and pass every test: the CPU-bound ones on TEST_WORKERS xdist workers, then the live ones
-## (real processes, sockets, the browser) alone on the machine (tests/conftest.py); pytest's
-## "no tests collected", exit 5, fails like any other error
+## Set up and pass every test: the live ones (real processes, sockets, the browser) one at a time at
+## ordinary priority, and beside them, at idle priority, the CPU-bound ones on TEST_WORKERS xdist
+## workers (scripts/run_tests.sh, tests/conftest.py); pytest's "no tests collected", exit 5, fails
+## like any other error
 test: setup chromium
-	$(BIN)/python -m pytest -q -m "not live" -n $(TEST_WORKERS) --dist loadgroup --no-loadscope-reorder
-	$(BIN)/python -m pytest -q -m live
+	TEST_WORKERS=$(TEST_WORKERS) bash scripts/run_tests.sh
 
 bench: setup
 	$(BIN)/python bench/bench_retargeting.py

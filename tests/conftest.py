@@ -25,6 +25,10 @@ FEET = ("left_foot", "right_foot")
 #: the one rerun a test of real processes, sockets or the browser gets (pytest-rerunfailures; on the
 #: ``live`` modules only, never on a simulation's outcome): a second failure is a real one
 RERUN_ONCE = pytest.mark.flaky(reruns=1, reruns_delay=2)
+#: s, the hang guard of a test's subprocess: `make test` runs the CPU-bound phase at idle priority beside
+#: the live one (scripts/run_tests.sh), where a process may wait minutes for a CPU while the browser
+#: test keeps both cores busy; a hang is still caught (and the test's own pytest timeout)
+SUBPROCESS_HANG_S = 900
 WEIGHT_ABOVE_SENSORS = 854.09       # N: 9.81 × (90.272 − 2 × 1.605), the robot minus the feet (sim/README.md)
 
 

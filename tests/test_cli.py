@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from conftest import SUBPROCESS_HANG_S
 
 from server.cli import main
 
@@ -16,7 +17,7 @@ METRIC_KEYS = {"scenario", "controller", "sim_time_s", "wall_time_s", "realtime_
                "fell", "solver_failures", "rejected_commands"}
 
 
-def seiko(*args, timeout=120):
+def seiko(*args, timeout=SUBPROCESS_HANG_S):
     env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}   # the CLI sets it itself
     return subprocess.run([SEIKO, *map(str, args)], capture_output=True, text=True, timeout=timeout, env=env)
 

@@ -10,12 +10,11 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 import pytest
-from conftest import WEIGHT_ABOVE_SENSORS
+from conftest import SUBPROCESS_HANG_S, WEIGHT_ABOVE_SENSORS
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@pytest.mark.timeout(300)
 def test_own_loop_example_reaches_the_hand_goal_standing():
     sys.path.insert(0, str(ROOT / "examples"))
     try:
@@ -31,10 +30,9 @@ def test_own_loop_example_reaches_the_hand_goal_standing():
     assert sum(out["feet_fz"].values()) == pytest.approx(WEIGHT_ABOVE_SENSORS, rel=0.01), out["feet_fz"]
 
 
-@pytest.mark.timeout(300)
 def test_own_loop_script_runs_from_the_command_line():
     r = subprocess.run([sys.executable, str(ROOT / "examples" / "own_loop.py"), "--seconds", "1.0"],
-                       capture_output=True, text=True, timeout=280, cwd=ROOT)
+                       capture_output=True, text=True, timeout=SUBPROCESS_HANG_S, cwd=ROOT)
     assert r.returncode == 0, r.stderr
     assert "fell      False" in r.stdout and "controller faults 0" in r.stdout, r.stdout
 

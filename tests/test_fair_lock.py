@@ -9,6 +9,10 @@ import pytest
 
 from server.nodes.fair_lock import FairLock
 
+# threads against wall-clock deadlines (5 s): in the live phase of `make test`, which has the CPU
+# when it asks (the CPU-bound phase runs at idle priority beside it: scripts/run_tests.sh)
+pytestmark = pytest.mark.live
+
 
 def _wait_for(cond, timeout=5.0):
     deadline = time.monotonic() + timeout

@@ -9,6 +9,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from conftest import SUBPROCESS_HANG_S
+
 WEB = Path(__file__).resolve().parents[1] / "web"
 FORBIDDEN = ("controller", "sim")
 
@@ -39,7 +41,7 @@ def test_importing_the_ui_loads_neither_controller_nor_sim():
     modules = [f"web.{f.stem}" for f in sorted(WEB.glob("*.py")) if f.stem != "__main__"]
     code = ("import sys\n" + "".join(f"import {m}\n" for m in modules)
             + f"print(sorted(m for m in sys.modules if m.split('.')[0] in {FORBIDDEN!r}))")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=SUBPROCESS_HANG_S,
                          cwd=WEB.parent)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "[]", out.stdout
