@@ -201,15 +201,17 @@ def own_stack(request, stack_pool, tmp_path_factory) -> LocalStack:
     st.close()
 
 
-# --- how `make test` runs the suite (Makefile) -----------------------------------------------------
-# Two phases. ``-m "not live"``: the CPU-bound tests (lockstep simulations, QPs, files: no clock in
-# their assertions) on 2 xdist workers, ``--dist loadgroup``: each module that shares runs through
-# module-scoped fixtures or ``tests/paper_runs.py`` is one group (one worker, each run once), the
-# tests of SPREAD modules go one by one; the longest groups are sent first (HEAVY_FIRST, from the
-# measured durations in docs/benchmarks.md "Test suite"), modules not listed anywhere next (they may
-# be long), the LIGHT ones last. Then ``-m live``: the tests of real processes, sockets, the
-# browser or a Dask cluster, alone on the machine, one at a time. A module is ``live`` when marked
-# so or when its source uses one of LIVE_SIGNS. Plain ``pytest`` runs everything in one process.
+# --- how `make test` runs the suite (Makefile, scripts/run_tests.sh) --------------------------------
+# Two phases at once. ``-m live`` in the foreground: the tests of real processes, sockets, the
+# browser, a Dask cluster or threads against wall-clock deadlines, one at a time, at ordinary
+# priority. Beside it, at idle priority (a session of its own at autogroup nice 19: it gets only the
+# CPU the live phase leaves), ``-m "not live"``: the CPU-bound tests (lockstep simulations, QPs,
+# files: no clock in their assertions) on 2 xdist workers, ``--dist loadgroup``: each module that
+# shares runs through module-scoped fixtures or ``tests/paper_runs.py`` is one group (one worker,
+# each run once), the tests of SPREAD modules go one by one; the longest groups are sent first
+# (HEAVY_FIRST, from the measured durations in docs/benchmarks.md "Test suite"), modules not listed
+# anywhere next (they may be long), the LIGHT ones last. A module is ``live`` when marked so or when
+# its source uses one of LIVE_SIGNS. Plain ``pytest`` runs everything in one process.
 LIVE_SIGNS = ("import zenoh", "server.nodes.harness", "shared_stack", "own_stack", "playwright", "import socket",
               "dask", "LocalCluster")
 SPREAD = {"test_shipped_scenarios.py", "test_cli.py", "test_scenario.py", "test_protocol.py", "test_robot.py",

@@ -594,7 +594,9 @@ def test_browser_teleoperation_end_to_end(chromium, tmp_path):
                 page.close()
                 page = None
                 other = open_page(browser, live.url, README_CAMERA, view=README_VIEW if UPDATE_UI_PNG else VIEW)
+                log("the second browser's page connected")
                 other.locator('[data-effector="left_hand"][data-phase="enabled"]').wait_for()
+                log("the second browser's page shows left_hand enabled")
                 assert bus.contact("left_hand").get("phase") == "enabled"
                 assert (bus.contact("left_hand").get("force_desired") or [0, 0, 0])[2] > 15.0
                 if UPDATE_UI_PNG:        # the README's layout (cosmetic: its waits cost up to a minute)
