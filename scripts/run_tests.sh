@@ -22,7 +22,7 @@ BASETEMP=$(mktemp -d "${TMPDIR:-/tmp}/seiko-cpu-phase.XXXXXX")
 
 # the pytest timeout (600 s, pyproject.toml) guards against a hang; at idle priority a test can wait
 # for the CPU as long as the browser test keeps both cores busy (minutes), so it is 1800 s here
-setsid bash -c 'echo 19 > /proc/self/autogroup 2>/dev/null; exec nice -n 19 "$@"' cpu-phase \
+setsid bash -c '{ echo 19 > /proc/self/autogroup; } 2>/dev/null; exec nice -n 19 "$@"' cpu-phase \
     "$PY" -m pytest -q -m "not live" -n "$WORKERS" --dist loadgroup --no-loadscope-reorder \
     -o timeout=1800 --basetemp "$BASETEMP/t" > "$LOG" 2>&1 &
 CPU_PID=$!
@@ -32,9 +32,10 @@ trap 'exit 130' INT TERM
 START=$SECONDS
 "$PY" -m pytest -q -m live
 LIVE_RC=$?
-echo "== live phase: exit $LIVE_RC after $((SECONDS - START)) s; waiting for the CPU-bound phase"
+# (on a line of its own: the live phase may end with an unterminated line, nanobind's leak report)
+printf '\n== live phase: exit %s after %s s; waiting for the CPU-bound phase\n' "$LIVE_RC" "$((SECONDS - START))"
 wait "$CPU_PID"
 CPU_RC=$?
-echo "== CPU-bound phase (test-artifacts/cpu_phase.log): exit $CPU_RC after $((SECONDS - START)) s"
+printf '== CPU-bound phase (test-artifacts/cpu_phase.log): exit %s after %s s\n' "$CPU_RC" "$((SECONDS - START))"
 cat "$LOG"
 [ "$LIVE_RC" -eq 0 ] && [ "$CPU_RC" -eq 0 ]
