@@ -329,9 +329,10 @@ def app(nodes):
 
 
 def test_app_mirrors_the_bus_state_into_the_scene_and_panels(app, nodes, robot):
-    assert wait_for(lambda: 'data-phase="enabled"' in app.contacts.phase_md["left_foot"].content), \
-        app.contacts.phase_md["left_foot"].content
-    assert 'data-phase="disabled"' in app.contacts.phase_md["left_hand"].content
+    # both in one wait: the UI loop writes the panels one after the other
+    assert wait_for(lambda: 'data-phase="enabled"' in app.contacts.phase_md["left_foot"].content
+                    and 'data-phase="disabled"' in app.contacts.phase_md["left_hand"].content), \
+        (app.contacts.phase_md["left_foot"].content, app.contacts.phase_md["left_hand"].content)
     # push sliders span what the backend accepts
     for name, e in robot.effectors.items():
         slider = app.contacts.push[name]

@@ -75,8 +75,8 @@ class StatusPanel:
             self.summary.content = text
 
     def show_reply(self, reply: Reply, notify: bool = True) -> None:
-        self.last_reply = reply
         self.reply.content = reply_html(reply)
+        self.last_reply = reply                     # after the panel: a reader of it sees the reply shown
         if not notify:
             return
         for client in list(self.server.get_clients().values()):

@@ -156,7 +156,6 @@ class TargetGizmos:
             g.visible = True
             desired = e.get("desired")
             sat = bool(e.get("saturated"))
-            self.saturated[name] = sat
             marker, line = self._desired[name], self._lines[name]
             if desired is not None:
                 d = np.asarray(desired, float)
@@ -171,3 +170,4 @@ class TargetGizmos:
             else:
                 marker.visible = False
                 line.visible = False
+            self.saturated[name] = sat              # last: a reader of the flag sees the drawn line
