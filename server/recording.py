@@ -118,11 +118,20 @@ class Recorder:
     ``meshes=False`` leaves the robot meshes out (smaller files). When serving, :attr:`grpc_url`
     is the server's ``rerun+http://…/proxy`` URL (for ``rerun URL``) and :attr:`viewer_url` the web
     viewer's page connected to it (None without a web port).
+
+    ``footer=False`` writes the file without Rerun's footer, for recordings of unbounded length
+    (the recorder node's): to write the footer at the end, rerun-sdk 0.41's file encoder keeps one
+    manifest row per chunk written (a chunk per entity per flush) in memory for the life of the
+    sink: the live state's recording grew the process by ≈ 4.8 MB per minute with it and not at all
+    without it (docs/benchmarks.md, the recorder's growth). The file without it is a valid ``.rrd``
+    (every flushed chunk readable; Rerun warns once that it has no manifest);
+    :func:`server.rrd_files.repair` adds the footer after :meth:`close`.
     """
 
     def __init__(self, path: str | Path | None, robot, *, scenario_yaml: str | None = None, world=(),
                  frame_rate: float = 25.0, chunk: int = 2048, meshes: bool = True,
-                 recording_name: str | None = None, measured: bool = False, serve: Serve | None = None):
+                 recording_name: str | None = None, measured: bool = False, serve: Serve | None = None,
+                 footer: bool = True):
         if path is None and serve is None:
             raise ValueError("a Recorder needs a path, a serve option or both")
         self.path = None if path is None else Path(path)
@@ -136,7 +145,7 @@ class Recorder:
         sinks = []
         if self.path is not None:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            sinks.append(rr.FileSink(str(self.path)))
+            sinks.append(rr.FileSink(str(self.path), write_footer=footer))
         if serve is not None:
             _check_free(serve.host, serve.grpc_port)
             sinks.append(rr.GrpcServerSink(bind_ip=serve.host, port=serve.grpc_port,

@@ -6,10 +6,13 @@
   ``.<name>.rrd.open`` holding its pid beside it. ``RecordingStream.flush`` returns once the file
   sink has written them (rerun-sdk 0.41, checked here: 400 rows sent, flushed, then ``SIGKILL``:
   400 readable; without the flush 350: the SDK's batcher holds the rest).
+- An open recording is written without Rerun's footer (``Recorder(footer=False)``): the footer's
+  index of every chunk would stay in the recorder's memory until the end. At the stop the recorder
+  closes the file and :func:`repair` s it: ``rerun rrd merge`` (the CLI bundled in the rerun-sdk
+  wheel) re-encodes the chunks into a finished file in its place.
 - A recorder killed (``kill -9``) leaves every flushed chunk readable — by
   :class:`server.recording.RecordingReader` as it is — but no footer, which ``rerun rrd verify``
-  requires. The next recorder on that directory :func:`recover` s it: ``rerun rrd merge`` (the CLI
-  bundled in the rerun-sdk wheel) re-encodes the chunks into a finished file in its place.
+  requires. The next recorder on that directory :func:`recover` s it the same way.
 - A recording never overwrites a file: a name in use gets the first free ``<name>-<k>.rrd``
   (:func:`free_path`), so a restarted ``seiko run --record X.rrd`` continues in ``X-1.rrd``.
 """

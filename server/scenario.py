@@ -213,18 +213,30 @@ class Scenario(_Model):
         """``(index, event)`` in application order: by ``at``, file order for equal times."""
         return sorted(enumerate(self.events), key=lambda ie: ie[1].at)
 
-    def to_yaml(self) -> str:
-        """The resolved scenario (defaults filled in) as YAML; it loads back to an equal scenario."""
+    def to_data(self) -> dict:
+        """The resolved scenario (defaults filled in) as the document of a scenario file (JSON types,
+        events as ``{at, <kind>: action}``): :func:`parse_scenario` takes it back to an equal scenario."""
         data = self.model_dump(mode="json")
         data["events"] = [{"at": e["at"], k: _drop_none(e[k], keep=("normal_force",))}
                           for e, k in ((e, ev.kind) for e, ev in zip(data["events"], self.events))]
-        return yaml.safe_dump(data, sort_keys=False, default_flow_style=None, width=110)
+        return data
+
+    def to_yaml(self) -> str:
+        """The resolved scenario (defaults filled in) as YAML; it loads back to an equal scenario."""
+        return yaml.dump(self.to_data(), Dumper=_SafeDumper, sort_keys=False, default_flow_style=None, width=110)
 
 
 def _drop_none(value, keep=()):
     if isinstance(value, dict):
         return {k: _drop_none(v, keep) for k, v in value.items() if v is not None or k in keep}
     return value
+
+
+# libyaml's parser and emitter (in PyYAML's wheels) where present: a live session's scenario of 9001
+# commands (1 MB of YAML) took 18 s to load and 6 s to dump in PyYAML's pure-Python ones, the
+# recorder's stop (docs/benchmarks.md, the recorder's stop). Same safe constructors and representers.
+_SafeLoader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+_SafeDumper = getattr(yaml, "CSafeDumper", yaml.SafeDumper)
 
 
 # --- validation ---------------------------------------------------------------------------------
@@ -279,8 +291,8 @@ def parse_scenario(data, info: RobotInfo | None = None, source: str | None = Non
     return scn
 
 
-class _UniqueKeyLoader(yaml.SafeLoader):
-    """``yaml.SafeLoader`` that refuses a key given twice in one mapping (a likely typo)."""
+class _UniqueKeyLoader(_SafeLoader):
+    """The safe loader that refuses a key given twice in one mapping (a likely typo)."""
 
     def construct_mapping(self, node, deep=False):
         seen = set()

@@ -17,7 +17,7 @@ import json
 
 from server.messages import SessionMessage
 from server.protocol import PROTOCOL, dumps
-from server.scenario import RobotInfo, Scenario, parse_yaml
+from server.scenario import RobotInfo, Scenario, parse_scenario, parse_yaml
 from server.session import MAX_LOGGED, logged_event
 
 PAGE = 1000            # messages per P/control/session/log answer (≈ 0.2 MB at most)
@@ -117,4 +117,6 @@ class SessionLog:
             "events": sorted(keep + logged, key=lambda e: e.at),
             "description": f"Live session {self.session} of robot epoch {self.epoch}: {len(logged)} operator "
                            f"commands at their control times (seiko run; replay with seiko scenario run).{note}"})
-        return parse_yaml(scn.to_yaml(), info)        # the loader's checks, as `seiko scenario run` will
+        # the loader's checks, as `seiko scenario run` will make them on the file (the YAML of to_yaml
+        # loads back to the same document: tests/test_command_log.py)
+        return parse_scenario(scn.to_data(), info)

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from conftest import RERUN_ONCE, rerun_cli
 
+from server import rrd_files
 from server.nodes.harness import free_port
 from server.nodes.state import desired_state
 from server.recording import Recorder, RecordingReader, Serve, contact_force_path, default_blueprint
@@ -127,6 +128,31 @@ def test_chunked_writes_keep_every_sample(robot, tmp_path):
     with RecordingReader(path) as reader:
         _, v = column(reader.dataframe("/timing/**"), "/timing/retargeting_ms")
     assert np.array_equal(v[:, 0], np.arange(50.0))
+
+
+def test_a_recording_written_without_footer_is_readable_and_repair_finishes_it(robot, tmp_path):
+    """The recorder node's files are written without Rerun's footer (its per-chunk index stays in
+    memory until the end, growing with the recording): every flushed sample is readable as written,
+    and ``rrd_files.repair`` (at the stop) adds the footer, keeping every sample and the static data."""
+    path = tmp_path / "live.rrd"
+    rec = Recorder(path, robot, meshes=False, footer=False, recording_name="live")
+    for k in range(300):
+        rec.scalars("timing/retargeting_ms", 0.02 * k, float(k))
+        if k % 50 == 49:
+            rec.flush()
+    rec.close()
+    assert not rrd_files.finished(path)
+    with RecordingReader(path) as reader:
+        _, v = column(reader.dataframe("/timing/**"), "/timing/retargeting_ms")
+    assert np.array_equal(v[:, 0], np.arange(300.0))
+    assert rrd_files.repair(path) and rrd_files.finished(path)
+    done = subprocess.run([rerun_cli(), "rrd", "verify", str(path)], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stdout + done.stderr
+    with RecordingReader(path) as reader:
+        _, v = column(reader.dataframe("/timing/**"), "/timing/retargeting_ms")
+        entities = reader.entities()
+    assert np.array_equal(v[:, 0], np.arange(300.0))
+    assert {f"/world/effectors/{n}/target" for n in EFFECTORS} <= entities       # static, logged at the start
 
 
 def test_default_blueprint_builds():

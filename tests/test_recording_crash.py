@@ -17,6 +17,7 @@ from contextlib import contextmanager
 import pytest
 from conftest import rerun_cli, settled
 
+from server import rrd_files
 from server.nodes.harness import LocalStack
 from server.recording import RecordingReader
 
@@ -89,8 +90,10 @@ def test_a_killed_recorder_keeps_what_it_flushed_and_the_next_one_finishes_it(tm
         assert r and r["ok"], r                              # a taken name: the next free one
         assert r["result"]["name"] == "crash-1" and r["result"]["path"].endswith("crash-1.rrd"), r
         time.sleep(2.0)
+        assert not rrd_files.finished(recordings / "crash-1.rrd")   # open: written without Rerun's footer
         r = bus.request(bus.keys.recorder_request, {"action": "stop"}, timeout=20)
         assert r and r["ok"], r
+        assert r["result"]["footer"] is True, r              # added at the stop
         assert rows(path) == kept                            # the old file untouched
         assert rows(recordings / "crash-1.rrd") >= 50
         assert verify(recordings / "crash-1.rrd").returncode == 0

@@ -208,8 +208,8 @@ class RecorderNode(SessionRecords):
         path = rrd_files.free_path(Path(path))
         name = name if name and name == path.stem else path.stem
         rrd_files.mark_open(path)
-        return LiveRecorder(Recorder(path, self.robot, world=self._world(), meshes=self.meshes, recording_name=name),
-                            name, path)
+        return LiveRecorder(Recorder(path, self.robot, world=self._world(), meshes=self.meshes, recording_name=name,
+                                     footer=False), name, path)
 
     def recover(self) -> list:
         """Finish the recordings a killed recorder left in the directory (server/rrd_files.py)."""
@@ -278,11 +278,24 @@ class RecorderNode(SessionRecords):
             rec, self.active = self.active, None
         if rec is None:
             return error_reply("recording.action", "not recording", "refused", "recording")
-        rec.recorder.close()
-        rrd_files.mark_closed(rec.path)
+        footer = self._finish_file(rec)
         scenario = self.write_scenario(rec)
         self._publish_status()
-        return ok_reply("recording", {**rec.describe(), "bytes": rec.path.stat().st_size, **scenario})
+        return ok_reply("recording", {**rec.describe(), "bytes": rec.path.stat().st_size, **footer, **scenario})
+
+    @staticmethod
+    def _finish_file(rec: LiveRecorder) -> dict:
+        """Close a file recording and give it Rerun's footer (written without one: see
+        :class:`server.recording.Recorder`'s ``footer``), as the recovery of a killed recorder's file
+        does. Returns the stop reply's ``footer`` (whether the file has one now) and ``footer_s``."""
+        rec.recorder.close()
+        t0 = time.perf_counter()
+        ok = rrd_files.repair(rec.path)
+        rrd_files.mark_closed(rec.path)
+        if not ok:
+            say("recorder", f"{rec.path.name}: Rerun's footer could not be added (rerun rrd merge failed); the file "
+                            "is kept as written: every flushed chunk readable, no random-access index")
+        return {"footer": ok, "footer_s": round(time.perf_counter() - t0, 3)}
 
     def status(self) -> dict | None:
         rec = self.active
@@ -365,11 +378,11 @@ class RecorderNode(SessionRecords):
         self._running = False
         with self.lock:
             for rec in (self.active, self.live):
-                if rec is not None:
+                if rec is not None and rec.path is not None:
+                    self._finish_file(rec)
+                    self.write_scenario(rec, timeout=1.0)
+                elif rec is not None:
                     rec.recorder.close()
-                    if rec.path is not None:
-                        rrd_files.mark_closed(rec.path)
-                        self.write_scenario(rec, timeout=1.0)
             self.active = None
 
 
