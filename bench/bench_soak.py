@@ -151,8 +151,7 @@ def main(argv=None) -> int:
             t_stop = time.perf_counter()
             stop = bus.request(bus.keys.recorder_request, {"action": "stop"}, timeout=60.0) or {}
             command_log = {k: (stop.get("result") or {}).get(k) for k in
-                           ("scenario_events", "scenario_missing", "scenario_recovered", "bytes", "footer",
-                            "footer_s")}
+                           ("scenario_events", "scenario_missing", "scenario_recovered", "bytes", "footer")}
             command_log.update(control_session_seq=seq, stop_s=round(time.perf_counter() - t_stop, 2))
             if not stop.get("ok"):
                 command_log["error"] = stop.get("error") or "no reply within 60 s"

@@ -78,7 +78,8 @@ class SessionMessage(Message):
 # --- P/recorder/status --------------------------------------------------------------------------
 class RecorderStatus(Message):
     """Not recording: ``protocol``, ``recording`` false, ``bad_messages``; recording: also the name,
-    path, samples written and the start (Unix time, s)."""
+    path, samples written and the start (Unix time, s). ``finishing``: the paths of stopped recordings
+    whose footer is being added (server.nodes.recorder)."""
 
     protocol: int
     recording: bool
@@ -87,6 +88,7 @@ class RecorderStatus(Message):
     path: str | None = None
     samples: int | None = None
     started: float | None = None
+    finishing: list[str] = []                    # stopped recordings still being given Rerun's footer (paths)
 
 
 # --- P/robot/info, P/robot/world and P/control/info -----------------------------------------------

@@ -25,6 +25,7 @@ from pathlib import Path
 
 FLUSH_S = 1.0                  # s between flushes of an open file recording: at most this much is lost
 FOOTER_MAGIC = b"RRF2FOOT"      # how rerun-sdk 0.41 ends a finished .rrd (its manifest footer)
+REPAIR_TIMEOUT_S = 600.0       # s for `rerun rrd merge` to re-encode a file (≈ 15 MB/s measured here)
 
 
 def rerun_binary() -> str:
@@ -42,7 +43,7 @@ def finished(path: str | Path) -> bool:
         return FOOTER_MAGIC in f.read()
 
 
-def repair(path: str | Path, timeout: float = 120.0) -> bool:
+def repair(path: str | Path, timeout: float = REPAIR_TIMEOUT_S) -> bool:
     """Give an unfinished ``.rrd`` its footer (``rerun rrd merge`` into a temporary file that then
     replaces it). False when Rerun can read nothing from it (the file is left as it was)."""
     path = Path(path)

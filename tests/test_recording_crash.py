@@ -93,10 +93,16 @@ def test_a_killed_recorder_keeps_what_it_flushed_and_the_next_one_finishes_it(tm
         assert not rrd_files.finished(recordings / "crash-1.rrd")   # open: written without Rerun's footer
         r = bus.request(bus.keys.recorder_request, {"action": "stop"}, timeout=20)
         assert r and r["ok"], r
-        assert r["result"]["footer"] is True, r              # added at the stop
+        assert r["result"]["footer"] == "pending", r         # added after the reply
+        new = recordings / "crash-1.rrd"
+        deadline = time.monotonic() + 60
+        while str(new) in bus.request(bus.keys.recorder_request, {"action": "status"}, timeout=5)["result"] \
+                .get("finishing", [str(new)]) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert rrd_files.finished(new)
         assert rows(path) == kept                            # the old file untouched
-        assert rows(recordings / "crash-1.rrd") >= 50
-        assert verify(recordings / "crash-1.rrd").returncode == 0
+        assert rows(new) >= 50
+        assert verify(new).returncode == 0
 
 
 def test_a_recorder_catching_up_on_a_backlog_still_flushes_every_period(tmp_path):

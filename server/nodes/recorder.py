@@ -184,6 +184,7 @@ class RecorderNode(SessionRecords):
         self.live: LiveRecorder | None = None
         self.lock = FairLock()                     # a start/stop request is not starved by the logging loop
         self.inbox: deque = deque(maxlen=2000)
+        self.finishing: dict[str, threading.Thread] = {}   # stopped recordings given their footer (paths)
         self.bad_messages = 0                      # bus messages dropped as malformed (see _log)
         self.changed = threading.Event()
         self._next_file_flush = 0.0                # time.monotonic() s of the file recording's next flush
@@ -241,7 +242,7 @@ class RecorderNode(SessionRecords):
             return bad
         action = obj.get("action", "status")
         if action == "status":
-            return ok_reply("recording", self.status() or {})
+            return ok_reply("recording", self.status())
         if action == "start":
             return self.start(obj.get("name"))
         if action == "stop":
@@ -269,7 +270,9 @@ class RecorderNode(SessionRecords):
     def stop(self) -> dict:
         """Stop the file recording once the node's loop has logged what it had received before the
         stop (at most :data:`STOP_DRAIN_S` s: a recorder behind a loaded machine's bus would lose the
-        end of the session from its ``.rrd`` otherwise), then write its scenario."""
+        end of the session from its ``.rrd`` otherwise), write its scenario, and reply; Rerun's footer
+        is added after the reply (:meth:`_add_footer`: seconds per 100 MB), the file listed in the
+        status's ``finishing`` meanwhile."""
         if self._running and self.active is not None:
             drained = threading.Event()
             self.inbox.append(("drained", drained))
@@ -278,33 +281,47 @@ class RecorderNode(SessionRecords):
             rec, self.active = self.active, None
         if rec is None:
             return error_reply("recording.action", "not recording", "refused", "recording")
-        footer = self._finish_file(rec)
-        scenario = self.write_scenario(rec)
-        self._publish_status()
-        return ok_reply("recording", {**rec.describe(), "bytes": rec.path.stat().st_size, **footer, **scenario})
-
-    @staticmethod
-    def _finish_file(rec: LiveRecorder) -> dict:
-        """Close a file recording and give it Rerun's footer (written without one: see
-        :class:`server.recording.Recorder`'s ``footer``), as the recovery of a killed recorder's file
-        does. Returns the stop reply's ``footer`` (whether the file has one now) and ``footer_s``."""
         rec.recorder.close()
-        t0 = time.perf_counter()
-        ok = rrd_files.repair(rec.path)
-        rrd_files.mark_closed(rec.path)
-        if not ok:
-            say("recorder", f"{rec.path.name}: Rerun's footer could not be added (rerun rrd merge failed); the file "
-                            "is kept as written: every flushed chunk readable, no random-access index")
-        return {"footer": ok, "footer_s": round(time.perf_counter() - t0, 3)}
+        scenario = self.write_scenario(rec)
+        with self.lock:
+            self.finishing[str(rec.path)] = thread = threading.Thread(
+                target=self._add_footer, args=(rec.path,), name="footer", daemon=True)
+        thread.start()
+        self._publish_status()
+        return ok_reply("recording", {**rec.describe(), "bytes": rec.path.stat().st_size, "footer": "pending",
+                                      **scenario})
 
-    def status(self) -> dict | None:
+    def _add_footer(self, path: Path) -> bool:
+        """Give a closed file recording Rerun's footer (it was written without one: see
+        :class:`server.recording.Recorder`'s ``footer``), as the recovery of a killed recorder's file
+        does; its ``.open`` marker stays until then, so a recorder killed meanwhile leaves it to the
+        next one's :meth:`recover`."""
+        t0 = time.perf_counter()
+        ok = rrd_files.repair(path)
+        rrd_files.mark_closed(path)
+        if ok:
+            say("recorder", f"{path.name}: finished (Rerun's footer added in {time.perf_counter() - t0:.1f} s)")
+        else:
+            say("recorder", f"{path.name}: Rerun's footer could not be added (rerun rrd merge failed); the file "
+                            "is kept as written: every flushed chunk readable, no random-access index")
+        with self.lock:
+            self.finishing.pop(str(path), None)
+        try:
+            self._publish_status()
+        except zenoh.ZError:
+            pass                                       # the node is shutting down
+        return ok
+
+    def status(self) -> dict:
+        """The ``P/recorder/status`` message (:class:`server.messages.RecorderStatus`)."""
         rec = self.active
-        return None if rec is None else RecorderStatus(protocol=PROTOCOL, recording=True, **rec.describe(),
-                                                       bad_messages=self.bad_messages).to_json()
+        common = {"protocol": PROTOCOL, "bad_messages": self.bad_messages, "finishing": sorted(self.finishing)}
+        if rec is None:
+            return RecorderStatus(recording=False, **common).to_json()
+        return RecorderStatus(recording=True, **rec.describe(), **common).to_json()
 
     def _publish_status(self) -> None:
-        Bus.put_json(self.pub_status, self.status() or RecorderStatus(protocol=PROTOCOL, recording=False,
-                                                                      bad_messages=self.bad_messages).to_json())
+        Bus.put_json(self.pub_status, self.status())
 
     # --- loop -----------------------------------------------------------------------------------
     def _flush_file_if_due(self) -> None:
@@ -378,12 +395,16 @@ class RecorderNode(SessionRecords):
         self._running = False
         with self.lock:
             for rec in (self.active, self.live):
-                if rec is not None and rec.path is not None:
-                    self._finish_file(rec)
-                    self.write_scenario(rec, timeout=1.0)
-                elif rec is not None:
+                if rec is not None:
                     rec.recorder.close()
-            self.active = None
+                    if rec.path is not None:
+                        self.write_scenario(rec, timeout=1.0)
+            active, self.active = self.active, None
+            finishing = list(self.finishing.values())
+        if active is not None:
+            self._add_footer(active.path)
+        for thread in finishing:
+            thread.join(rrd_files.REPAIR_TIMEOUT_S)
 
 
 def warm_up(robot, meshes: bool) -> float:
