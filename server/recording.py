@@ -43,7 +43,7 @@ import rerun.blueprint as rrb
 from controller.contacts import center_of_pressure
 from server.messages import DesiredState, vector
 from server.protocol import RERUN_GRPC_PORT, RERUN_WEB_PORT, rerun_urls
-from server.rotations import matrix_to_xyzw, rpy_to_matrix
+from server.rotations import matrices_to_xyzw, matrix_to_xyzw, rpy_to_matrix
 
 ARROW_SCALE = 1e-3          # m per N for the contact-force arrows in the 3D view
 APPLICATION_ID = "seiko_teleop"
@@ -163,6 +163,9 @@ class Recorder:
         self._geoms = _visual_model(str(robot.urdf_path), str(robot.package_dir)) if meshes else None
         if self._geoms is not None:
             self._log_meshes()
+            names = [f"world/robot/{g.name}" for g in self._geoms[2].geometryObjects]
+            self._tables["robot_frames"] = _Table(dict.fromkeys(names, 7), chunk, "transform")
+            self._rotations = np.empty((len(names), 3, 3))        # the geometries' world rotations, per frame
         for i, obj in enumerate(world):
             self._log_world_object(i, obj)
         layout: dict[str, int] = {}
@@ -313,9 +316,11 @@ class Recorder:
             model, data, gmodel, gdata = self._geoms
             pin.forwardKinematics(model, data, q)
             pin.updateGeometryPlacements(model, data, gmodel, gdata)
-            for g, M in zip(gmodel.geometryObjects, gdata.oMg):
-                self._put(f"world/robot/{g.name}", "transform", t,
-                          np.concatenate([M.translation, matrix_to_xyzw(M.rotation)]))
+            poses = self._next_row(self._tables["robot_frames"], t).reshape(-1, 7)   # [x y z qx qy qz qw] each
+            for i, M in enumerate(gdata.oMg):
+                poses[i, :3] = M.translation
+                self._rotations[i] = M.rotation
+            poses[:, 3:] = matrices_to_xyzw(self._rotations)
         for name in self.robot.effectors:
             c, e = state.contacts[name], state.effectors[name]
             self._put(f"world/effectors/{name}/target", "point", t, vector(e.target))

@@ -46,25 +46,41 @@ def xyzw_to_matrix(q) -> np.ndarray:
 
 
 def matrix_to_xyzw(R) -> np.ndarray:
-    """Unit quaternion ``[x, y, z, w]`` of a rotation matrix, with ``w ≥ 0`` (Shepperd's method:
-    the largest of the four squared components is taken first, so no division by a small one)."""
-    R = np.asarray(R, float).reshape(3, 3)
-    t = np.trace(R)
-    d = np.diag(R)
-    k = int(np.argmax([d[0], d[1], d[2], t]))
-    if k == 3:
-        s = 2.0 * np.sqrt(max(1.0 + t, 1e-300))
-        q = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1], 0.25 * s * s]) / s
-    else:
-        i, j, m = k, (k + 1) % 3, (k + 2) % 3
-        s = 2.0 * np.sqrt(max(1.0 + R[i, i] - R[j, j] - R[m, m], 1e-300))
-        q = np.empty(4)
-        q[i] = 0.25 * s
-        q[j] = (R[j, i] + R[i, j]) / s
-        q[m] = (R[m, i] + R[i, m]) / s
-        q[3] = (R[m, j] - R[j, m]) / s
-    q /= np.linalg.norm(q)
-    return q if q[3] >= 0 else -q
+    """Unit quaternion ``[x, y, z, w]`` of a rotation matrix, with ``w ≥ 0`` (:func:`matrices_to_xyzw`)."""
+    return matrices_to_xyzw(R)[0]
+
+
+def matrices_to_xyzw(R) -> np.ndarray:
+    """``(n, 4)`` unit quaternions ``[x, y, z, w]`` of ``n`` rotation matrices (any shape of ``9 n``
+    numbers), each with ``w ≥ 0``. Shepperd's method: per matrix the largest of the four squared
+    components is taken first, so there is no division by a small one."""
+    R = np.asarray(R, float).reshape(-1, 3, 3)
+    d = np.diagonal(R, axis1=1, axis2=2)
+    t = d[:, 0] + d[:, 1] + d[:, 2]
+    k = np.argmax(np.column_stack([d, t]), axis=1)
+    q = np.empty((len(R), 4))
+    sel = k == 3
+    if sel.any():
+        Rs = R[sel]
+        s = 2.0 * np.sqrt(np.maximum(1.0 + t[sel], 1e-300))
+        q[sel] = np.column_stack([Rs[:, 2, 1] - Rs[:, 1, 2], Rs[:, 0, 2] - Rs[:, 2, 0], Rs[:, 1, 0] - Rs[:, 0, 1],
+                                  0.25 * s * s]) / s[:, None]
+    for i in range(3):
+        sel = k == i
+        if not sel.any():
+            continue
+        j, m = (i + 1) % 3, (i + 2) % 3
+        Rs = R[sel]
+        s = 2.0 * np.sqrt(np.maximum(1.0 + Rs[:, i, i] - Rs[:, j, j] - Rs[:, m, m], 1e-300))
+        qs = np.empty((len(Rs), 4))
+        qs[:, i] = 0.25 * s
+        qs[:, j] = (Rs[:, j, i] + Rs[:, i, j]) / s
+        qs[:, m] = (Rs[:, m, i] + Rs[:, i, m]) / s
+        qs[:, 3] = (Rs[:, m, j] - Rs[:, j, m]) / s
+        q[sel] = qs
+    q /= np.sqrt(np.einsum("ij,ij->i", q, q))[:, None]
+    q[q[:, 3] < 0] *= -1.0
+    return q
 
 
 def matrix_to_wxyz(R) -> np.ndarray:

@@ -8,6 +8,7 @@ import pinocchio as pin
 
 from server.rotations import (
     as_rotation,
+    matrices_to_xyzw,
     matrix_to_wxyz,
     matrix_to_xyzw,
     rpy_to_matrix,
@@ -39,3 +40,20 @@ def test_half_turns_and_degenerate_inputs():
     assert np.allclose(xyzw_to_wxyz([0, 0, 0, 0]), [1, 0, 0, 0]) and np.allclose(wxyz_to_xyzw([0] * 4), [0, 0, 0, 1])
     assert as_rotation([[1, 0], [0, 1]]) is None and as_rotation([[np.nan] * 3] * 3) is None
     assert as_rotation(None) is None and np.allclose(as_rotation(np.eye(3).tolist()), np.eye(3))
+
+
+def test_a_batch_of_matrices_gives_each_one_s_quaternion():
+    """matrices_to_xyzw (the recorder's 3D view: every geometry of a frame at once) against
+    Pinocchio's quaternion of each matrix, with all four Shepperd branches in the batch."""
+    rng = np.random.default_rng(5)
+    qs = rng.normal(size=(300, 4))
+    qs /= np.linalg.norm(qs, axis=1, keepdims=True)
+    mats = [pin.Quaternion(q[3], q[0], q[1], q[2]).toRotationMatrix() for q in qs]
+    mats += [np.diag([1.0, -1.0, -1.0]), np.diag([-1.0, 1.0, -1.0]), np.diag([-1.0, -1.0, 1.0]), np.eye(3)]
+    batch = matrices_to_xyzw(np.array(mats))
+    assert batch.shape == (len(mats), 4) and np.all(batch[:, 3] >= 0)
+    expected = [pin.Quaternion(R).coeffs() for R in mats]             # [x, y, z, w]
+    for got, want, R in zip(batch, expected, mats, strict=True):
+        assert abs(abs(got @ want) - 1.0) < 1e-12                        # the same unit quaternion up to sign
+        assert np.allclose(xyzw_to_matrix(got), R, atol=1e-12)
+    assert np.array_equal(batch[7], matrix_to_xyzw(mats[7]))
