@@ -17,7 +17,7 @@ import numpy as np
 from controller.contacts import center_of_pressure
 from server.messages import DesiredState
 from server.protocol import PROTOCOL
-from server.rotations import matrix_to_xyzw
+from server.rotations import matrices_to_xyzw
 
 STATS_WINDOW = 30000        # ticks kept for the timing statistics (60 s at 500 Hz)
 SATURATION_M = 0.01         # target–desired distance above which an effector is reported saturated
@@ -76,12 +76,13 @@ def message(snap: dict, **extra) -> dict:
                      rotation=c["rotation"].tolist())
         contacts[name] = entry
     effectors = {}
-    for name, e in snap["effectors"].items():
+    quats = matrices_to_xyzw([R for e in snap["effectors"].values() for R in (e["target_R"], e["desired_R"])]).tolist()
+    for k, (name, e) in enumerate(snap["effectors"].items()):
         t, p = e["target"].tolist(), e["desired"].tolist()
         gap = math.dist(t, p)
-        effectors[name] = {"target": t, "target_quaternion": matrix_to_xyzw(e["target_R"]).tolist(),
-                           "desired": p, "desired_quaternion": matrix_to_xyzw(e["desired_R"]).tolist(),
-                           "tracking_error": gap, "saturated": gap > SATURATION_M}
+        effectors[name] = {"target": t, "target_quaternion": quats[2 * k], "desired": p,
+                           "desired_quaternion": quats[2 * k + 1], "tracking_error": gap,
+                           "saturated": gap > SATURATION_M}
     torques = snap["torques"]
     out = {"protocol": PROTOCOL, "mode": snap["mode"], **{k: v for k, v in extra.items() if k != "solver"},
            "contacts": contacts, "effectors": effectors, "q_desired": snap["q_desired"].tolist(),
