@@ -257,6 +257,7 @@ def _add_live(sub: argparse._SubParsersAction) -> None:
     web = node("web", "the browser UI (the web package), if installed", scenario=False, robot=False)
     web.add_argument("--host", default="127.0.0.1")
     web.add_argument("--port", type=int, default=8080)
+    add_token_arguments(web)      # with a token the page needs a login (web/gate.py); off loopback it must
 
 
 # --- seiko grid ... ------------------------------------------------------------------------------

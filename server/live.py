@@ -23,8 +23,6 @@ from pathlib import Path
 from server.access import loopback
 
 WEB_HOOK = "web.app"             # the browser UI: ``web.app.main(argv) -> int``
-WEB_OFF_LOOPBACK = ("the web UI (viser {version}) has no authentication hook, so it is served on 127.0.0.1 only "
-                    "(off loopback, reach it through an SSH tunnel: ssh -L {port}:127.0.0.1:{port} <host>)")
 RESTART_DELAY_S, MAX_RESTARTS = 1.0, 20
 RECORDER_STOP_S = 5.0     # s given to the recorder to finish its recording before the other nodes stop
 
@@ -285,6 +283,8 @@ def web_available() -> bool:
 def web_argv(args) -> list[str]:
     """The arguments ``web.app.main`` receives (see docs/protocol.md, *Nodes*)."""
     out = ["--host", args.host, "--port", str(args.port), "--prefix", args.prefix]
+    if getattr(args, "api_token_file", None) is not None:
+        out += ["--api-token-file", str(args.api_token_file)]
     if args.zenoh_config is not None:
         return out + ["--zenoh-config", str(args.zenoh_config)]
     for ep in args.connect or []:
@@ -292,15 +292,12 @@ def web_argv(args) -> list[str]:
     return out
 
 
-def web_refusal(port: int) -> str:
-    from importlib.metadata import version
-    return WEB_OFF_LOOPBACK.format(version=version("viser"), port=port)
-
-
 def cmd_web(args) -> int:
-    from server.cli import EXIT_USAGE, UsageError
-    if not loopback(args.host):
-        raise UsageError(f"--host {args.host}: {web_refusal(args.port)}")
+    from server.cli import EXIT_USAGE
+    if getattr(args, "api_token", None) is not None:
+        from server.access import ARGV_REFUSAL
+        from server.cli import UsageError
+        raise UsageError(ARGV_REFUSAL)
     if not web_available():
         say("web", f"the browser UI is not installed ({WEB_HOOK} is not importable)")
         return EXIT_USAGE
@@ -353,9 +350,9 @@ def children(args, endpoint: str, token_file=None) -> list[Child]:
            Child("api", ["api", *bus, "--host", args.host, "--port", str(args.api_port),
                          "--recordings-dir", str(args.recordings_dir)]
                  + (["--api-token-file", str(token_file)] if token_file else []))]
-    if web_available():
-        web_host = args.host if loopback(args.host) else "127.0.0.1"     # see WEB_OFF_LOOPBACK
-        out.append(Child("web", ["web", *web_bus, "--host", web_host, "--port", str(args.web_port)]))
+    if web_available():                  # with a token, behind its login (web/gate.py)
+        out.append(Child("web", ["web", *web_bus, "--host", args.host, "--port", str(args.web_port)]
+                         + (["--api-token-file", str(token_file)] if token_file else [])))
     return out
 
 
@@ -369,7 +366,7 @@ def cmd_run(args) -> int:
     if args.scenario:
         _scenario(args.scenario, robot=args.robot)  # refuse a bad scenario before starting anything
     os.environ.pop(TOKEN_ENV, None)                 # no child sees it in its environment...
-    token_file = write_token_file(token) if token else None   # ...the api reads it from a 0600 file
+    token_file = write_token_file(token) if token else None   # ...the api and web read it from a 0600 file
     try:
         return _supervise(args, token_file)
     finally:
@@ -399,10 +396,9 @@ def _supervise(args, token_file) -> int:
           + (f", hub {priority}" if priority else "") + ")", flush=True)
     print(f"  realtime {args.realtime} for the hub, robot and control ({reason})", flush=True)
     print(f"  api     http://{host}:{args.api_port}/api   (OpenAPI: http://{host}:{args.api_port}/docs)", flush=True)
-    if web_available() and not loopback(host):
-        print(f"  web     http://127.0.0.1:{args.web_port}   ({web_refusal(args.web_port)})", flush=True)
-    elif web_available():
-        print(f"  web     http://{host}:{args.web_port}", flush=True)
+    if web_available():
+        print(f"  web     http://{host}:{args.web_port}" + ("   (behind a login: the token)" if token_file else ""),
+              flush=True)
     else:
         print(f"  web     not installed ({WEB_HOOK} not importable)", flush=True)
     if args.rerun_serve:

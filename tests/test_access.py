@@ -6,7 +6,7 @@ test skips where the machine cannot make one), the API, the web UI and ``seiko r
 veth address. Issue 15, item 1: before, reads and downloads needed no token, ``Bearer <token> ``
 was accepted, an unauthenticated 30 MB POST took 5.3 s to get its 401, no body was too large, the
 token of ``seiko run`` was in every child's environment, and the viser UI was served off loopback
-with no authentication.
+with no authentication; now it is behind a login (web/gate.py).
 """
 
 from __future__ import annotations
@@ -19,10 +19,12 @@ import subprocess
 import sys
 import threading
 import time
+import types
 import uuid
 from pathlib import Path
 
 import pytest
+from conftest import RERUN_ONCE
 
 from server.nodes.harness import LocalStack, free_port
 
@@ -30,6 +32,12 @@ pytestmark = pytest.mark.timeout(300)
 TOKEN = "tok-" + uuid.uuid4().hex           # a fresh token per run
 BIG = 50 * 1024 * 1024                       # bytes: the 30–100 MB bodies of the issue
 FAST_S = 1.0                                 # s: a refusal that reads no body (measured ≈ 0.01 s)
+CHROMIUM = Path("/usr/bin/chromium")
+# the browser end-to-end test's flags (tests/test_web_e2e.py): headless, software WebGL, no network extras
+CHROME_ARGS = ["--headless", "--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
+               "--ignore-gpu-blocklist", "--disable-gpu-rasterization", "--disable-accelerated-2d-canvas",
+               "--disable-quic", "--no-first-run", "--disable-background-networking", "--disable-component-update",
+               "--disable-sync"]
 READS = ("/api/health", "/api/state", "/api/events", "/api/scenarios", "/api/recordings",
          "/api/recordings/tiny.rrd", "/openapi.json", "/docs")
 
@@ -272,52 +280,172 @@ def test_off_loopback_every_door_is_shut_without_the_token(api, netns):
     api.stop("off_api")
 
 
-def test_off_loopback_the_web_ui_is_refused_and_seiko_run_keeps_it_on_loopback(api, netns, tmp_path):
-    ns, host_ip = netns
-    web_port = free_port()
-    web = subprocess.run([sys.executable, "-m", "server.cli", "web", "--host", host_ip, "--port", str(web_port),
-                          "--connect", api.endpoint, "--prefix", api.prefix], capture_output=True, text=True,
-                         timeout=120)
-    assert web.returncode == 2 and "no authentication hook" in web.stderr, web.stderr
+UI_CLIENT = """
+import asyncio, http.client, json, sys, urllib.parse
+import websockets.asyncio.client as wsc, websockets.exceptions as wse
+host, port, token, part = sys.argv[1], int(sys.argv[2]), sys.argv[3], sys.argv[4]
+out = {}
 
-    token_file = tmp_path / "token"
+def get(path, headers=None, method="GET", body=None):
+    c = http.client.HTTPConnection(host, port, timeout=30)
+    c.request(method, path, body=body, headers=headers or {})
+    r = c.getresponse()
+    data = r.read()
+    c.close()
+    return r.status, dict((k.lower(), v) for k, v in r.getheaders()), data
+
+def login(value):
+    return get("/login", {"Content-Type": "application/x-www-form-urlencoded"}, "POST",
+               urllib.parse.urlencode({"token": value}))
+
+async def socket(headers):
+    try:
+        async with wsc.connect(f"ws://{host}:{port}/", subprotocols=["viser-v1.1.1"], additional_headers=headers,
+                               max_size=None, open_timeout=20) as ws:
+            first = await asyncio.wait_for(ws.recv(), 20)
+            return [101, ws.subprotocol, isinstance(first, bytes), len(first)]
+    except wse.InvalidStatus as exc:
+        return [exc.response.status_code]
+
+if part == "doors":
+    status, headers, _ = get("/", {"Accept": "text/html"})
+    out["page without login"] = [status, headers.get("location")]
+    out["post without login"] = get("/", method="POST", body=b"{}")[0]
+    out["login form"] = get("/login")[0]
+    out["wrong bearer"] = get("/", {"Authorization": "Bearer " + token + " "})[0]
+    out["bearer"] = get("/", {"Authorization": "Bearer " + token})[0]
+    out["wrong tokens"] = [login(t)[0] for t in ("", token + " ", token[:-1], token.upper())]
+    status, headers, _ = login(token)
+    cookie = headers.get("set-cookie", "").split(";")[0]
+    out["login"] = [status, headers.get("location"), cookie.split("=")[0], "HttpOnly" in headers.get("set-cookie", ""),
+                    "SameSite=Strict" in headers.get("set-cookie", "")]
+    status, _, page = get("/", {"Cookie": cookie, "Accept-Encoding": "identity"})
+    out["page with login"] = [status, b"<!doctype html>" in page[:200].lower()]
+    out["forged cookie"] = get("/", {"Cookie": "seiko_ui=9999999999.00", "Accept": "text/html"})[0]
+    out["socket without login"] = asyncio.run(socket({}))
+    out["socket with login"] = asyncio.run(socket({"Cookie": cookie}))
+else:
+    out["brute force"] = [login("x" + str(i))[0] for i in range(5)] + [login(token)[0]]
+print(json.dumps(out))
+"""
+
+
+@pytest.fixture(scope="module")
+def gated(api, netns, tmp_path_factory):
+    """``seiko run --host <veth address>`` with a token: the UI behind its login (web/gate.py)."""
+    ns, host_ip = netns
+    tmp = tmp_path_factory.mktemp("gated")
+    token_file = tmp / "token"
     token_file.write_text(TOKEN + "\n")
     ports = {k: free_port() for k in ("api", "web", "bus")}
     run = subprocess.Popen([sys.executable, "-m", "server.cli", "run", "--host", host_ip, "--api-token-file",
                             str(token_file), "--api-port", str(ports["api"]), "--web-port", str(ports["web"]),
                             "--bus-port", str(ports["bus"]), "--prefix", f"access_{uuid.uuid4().hex[:6]}",
-                            "--recordings-dir", str(tmp_path / "rec"), "--no-restart", "--realtime", "off"],
+                            "--recordings-dir", str(tmp / "rec"), "--no-restart", "--realtime", "off"],
                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                            env={**api.env, "SEIKO_API_TOKEN": ""}, start_new_session=True)
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.extend(iter(run.stdout.readline, "")), daemon=True)
+    reader.start()
     try:
-        deadline = time.monotonic() + 120
-        while socket.socket().connect_ex((host_ip, ports["api"])) != 0:
-            assert run.poll() is None and time.monotonic() < deadline, "seiko run stopped"
-            time.sleep(0.3)
-        kids = [int(p) for p in Path(f"/proc/{run.pid}/task/{run.pid}/children").read_text().split()]
-        assert len(kids) >= 4
-        for pid in kids:
-            argv = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
-            environ = Path(f"/proc/{pid}/environ").read_bytes()
-            assert TOKEN.encode() not in b" ".join(argv) and TOKEN.encode() not in environ, argv
-            assert b"SEIKO_API_TOKEN=" not in environ, argv
-            if argv[3:4] == [b"web"]:
-                assert argv[argv.index(b"--host") + 1] == b"127.0.0.1", argv
-        statuses = from_namespace(ns, host_ip, ports["api"], [("GET", "/api/events")] * 2, None)
-        assert statuses == [401, 401]
-        assert from_namespace(ns, host_ip, ports["api"], [("GET", "/api/events")], TOKEN) == [200]
-        code = ("import socket, sys\ns = socket.socket(); s.settimeout(3)\n"
-                "print(s.connect_ex((sys.argv[1], int(sys.argv[2]))))\n")
-        reach = subprocess.run(["ip", "netns", "exec", ns, sys.executable, "-c", code, host_ip, str(ports["web"])],
-                               capture_output=True, text=True, timeout=30)
-        assert reach.stdout.strip() != "0", "the web UI answers off loopback"
+        deadline = time.monotonic() + 180
+        for port in (ports["api"], ports["web"]):
+            while socket.socket().connect_ex((host_ip, port)) != 0:
+                assert run.poll() is None and time.monotonic() < deadline, "".join(lines)
+                time.sleep(0.3)
+        yield types.SimpleNamespace(ns=ns, host=host_ip, ports=ports, run=run, lines=lines)
     finally:
         if run.poll() is None:
             os.killpg(run.pid, signal.SIGTERM)
         try:
-            out, _ = run.communicate(timeout=30)
+            run.wait(timeout=30)
         except subprocess.TimeoutExpired:
             os.killpg(run.pid, signal.SIGKILL)
-            out, _ = run.communicate()
-        print(out)
-    assert "no authentication hook" in out, out
+            run.wait()
+        reader.join(10)
+        print("".join(lines))
+
+
+def ui_client(gated, part: str) -> dict:
+    done = subprocess.run(["ip", "netns", "exec", gated.ns, sys.executable, "-c", UI_CLIENT, gated.host,
+                           str(gated.ports["web"]), TOKEN, part], capture_output=True, text=True, timeout=180)
+    assert done.returncode == 0, done.stderr
+    print(done.stdout)
+    return json.loads(done.stdout)
+
+
+def test_off_loopback_the_web_ui_needs_a_login_and_seiko_run_puts_it_behind_one(api, gated):
+    """Issue 15 item 1, the UI's door: before, viser was served to the network with no authentication
+    (then, refused off loopback). Now ``seiko web`` off loopback needs the token, and ``seiko run
+    --host X`` serves the UI on X behind a login (web/gate.py), viser itself on 127.0.0.1 only."""
+    web = subprocess.run([sys.executable, "-m", "server.cli", "web", "--host", gated.host, "--port", str(free_port()),
+                          "--connect", api.endpoint, "--prefix", api.prefix], capture_output=True, text=True,
+                         timeout=120, env={**api.env, "SEIKO_API_TOKEN": ""})
+    assert web.returncode == 2 and "not a loopback address" in web.stderr, web.stderr
+
+    kids = [int(p) for p in Path(f"/proc/{gated.run.pid}/task/{gated.run.pid}/children").read_text().split()]
+    assert len(kids) >= 5
+    for pid in kids:
+        argv = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+        environ = Path(f"/proc/{pid}/environ").read_bytes()
+        assert TOKEN.encode() not in b" ".join(argv) and TOKEN.encode() not in environ, argv
+        assert b"SEIKO_API_TOKEN=" not in environ, argv
+        if argv[3:4] == [b"web"]:
+            assert argv[argv.index(b"--host") + 1] == gated.host.encode() and b"--api-token-file" in argv, argv
+    ns, host, ports = gated.ns, gated.host, gated.ports
+    assert from_namespace(ns, host, ports["api"], [("GET", "/api/events")] * 2, None) == [401, 401]
+    assert from_namespace(ns, host, ports["api"], [("GET", "/api/events")], TOKEN) == [200]
+    ui = ui_client(gated, "doors")
+    assert ui["page without login"] == [303, "/login"]
+    assert ui["post without login"] == 401 and ui["login form"] == 200
+    assert ui["wrong bearer"] == 401 and ui["bearer"] == 200
+    assert ui["wrong tokens"] == [401] * 4
+    assert ui["login"] == [303, "/", "seiko_ui", True, True]
+    assert ui["page with login"] == [200, True]          # viser's page, through the gate
+    assert ui["forged cookie"] == 303
+    assert ui["socket without login"] == [403]
+    status, subprotocol, binary, size = ui["socket with login"]
+    assert status == 101 and subprotocol == "viser-v1.1.1" and binary and size > 0   # viser's first message
+    out = "".join(gated.lines)
+    assert f"web     http://{host}:{ports['web']}   (behind a login" in out, out
+    assert "web: INFO server listening on 127.0.0.1:" in out, out          # viser itself: loopback only
+
+
+@RERUN_ONCE           # a browser: the one kind of flakiness a rerun is for
+def test_a_browser_off_loopback_logs_in_and_gets_the_live_ui(gated, tmp_path):
+    """Chromium, run inside the second namespace, is sent to the login, refused a wrong token, and
+    after the right one gets viser's page and its live state (the control node's indicator up)."""
+    sync_api = pytest.importorskip("playwright.sync_api", reason="Playwright is not installed")
+    if not CHROMIUM.exists():
+        pytest.skip("Debian's chromium is missing (scripts/install_chromium.sh installs it; make test runs it)")
+    wrapper = tmp_path / "chromium-in-namespace"
+    wrapper.write_text(f'#!/bin/sh\nexec ip netns exec {gated.ns} {CHROMIUM} "$@"\n')
+    wrapper.chmod(0o755)
+    with sync_api.sync_playwright() as pw:
+        browser = pw.chromium.launch_persistent_context(str(tmp_path / "profile"), executable_path=str(wrapper),
+                                                        headless=True, args=CHROME_ARGS,
+                                                        viewport={"width": 960, "height": 640})
+        try:
+            browser.set_default_timeout(180_000)
+            page = browser.new_page()
+            page.goto(f"http://{gated.host}:{gated.ports['web']}/")
+            assert page.url.endswith("/login")
+            page.fill("#token", TOKEN + "x")
+            page.click("input[type=submit]")
+            assert page.locator(".error").inner_text() == "That is not the token." and page.url.endswith("/login")
+            page.fill("#token", TOKEN)
+            page.click("input[type=submit]")
+            t0 = time.monotonic()
+            page.locator('[data-node="control"][data-state="up"]').wait_for()
+            print(f"logged in: live UI after {time.monotonic() - t0:.1f} s")
+            assert page.url == f"http://{gated.host}:{gated.ports['web']}/"
+            cookie = next(c for c in browser.cookies() if c["name"] == "seiko_ui")
+            assert cookie["httpOnly"] and cookie["sameSite"] == "Strict"
+        finally:
+            browser.close()
+
+
+def test_off_loopback_wrong_logins_are_limited(gated):
+    """After 5 wrong tokens from one address in 60 s, even the right one waits (429). Last in the
+    module: it locks the namespace's address out of the login for a minute."""
+    assert ui_client(gated, "brute")["brute force"] == [401] * 5 + [429]

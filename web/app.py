@@ -1,7 +1,11 @@
 """The browser teleoperation UI (viser), a bridge to the bus: ``python -m web`` / ``seiko web``.
 
     python -m web [--host 127.0.0.1] [--port 8080] [--connect tcp/127.0.0.1:7448 | --zenoh-config F]
-                  [--prefix seiko] [--rate 25] [--wait 120]
+                  [--prefix seiko] [--rate 25] [--wait 120] [--api-token-file FILE]
+
+With a token (``--api-token-file`` or ``SEIKO_API_TOKEN``, the API's) the page is behind a login
+(``web/gate.py``): viser listens on 127.0.0.1 only and the gate on ``--host``/``--port``. Off loopback
+a token is required.
 
 It talks to the other nodes only through Zenoh (docs/protocol.md): at start it asks for the robot
 (``P/robot/info`` with its URDF text, ``P/robot/mesh`` for each mesh) and for what the control node
@@ -54,6 +58,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--rate", type=float, default=float(os.environ.get("SEIKO_WEB_RATE", 25.0)),
                    help="3D scene updates per second (default 25, or env SEIKO_WEB_RATE)")
     p.add_argument("--quiet", action="store_true", help="no viser banner")
+    p.add_argument("--api-token-file", metavar="FILE",
+                   help="the service's token (one line; else env SEIKO_API_TOKEN): the page then needs a login")
     return p.parse_args(argv)
 
 
@@ -110,7 +116,7 @@ def world_shapes(raw) -> list | None:
 class WebApp:
     """Everything the UI owns; :meth:`run` is the UI loop."""
 
-    def __init__(self, args: argparse.Namespace):
+    def __init__(self, args: argparse.Namespace, token: str | None = None):
         import viser
 
         from web import viser_events
@@ -130,8 +136,17 @@ class WebApp:
             self.bus.close()
             raise
         viser_events.install()           # before the server creates its message buffers
-        self.server = viser.ViserServer(host=args.host, port=args.port, label="SEIKO Teleop",
-                                        verbose=not args.quiet)
+        host, port = ("127.0.0.1", 0) if token else (args.host, args.port)   # behind the gate: loopback only
+        self.server = viser.ViserServer(host=host, port=port, label="SEIKO Teleop", verbose=not args.quiet)
+        self.gate = None
+        if token:
+            from web.gate import GateServer
+            try:
+                self.gate = GateServer(token, args.host, args.port, ("127.0.0.1", self.server.get_port()))
+            except BaseException:
+                self.server.stop()
+                self.bus.close()
+                raise
         self.server.gui.configure_theme(control_width="large", show_logo=False, show_share_button=False)
         self.status = StatusPanel(self.server)
         self.scene = SceneView(self.server, self.robot, self._mesh, self.bus.send)
@@ -150,9 +165,9 @@ class WebApp:
 
     @property
     def url(self) -> str:
-        host = self.server.get_host()
+        host, port = (self.gate.host, self.gate.port) if self.gate else (self.server.get_host(), self.server.get_port())
         host = "127.0.0.1" if host in ("0.0.0.0", "::", "") else host
-        return f"http://{host}:{self.server.get_port()}"
+        return f"http://{host}:{port}"
 
     def run(self) -> None:
         self.world.start()
@@ -205,6 +220,8 @@ class WebApp:
         self.stop.set()
         self.world.stop.set()
         try:
+            if self.gate is not None:
+                self.gate.close()
             self.server.stop()
         finally:
             self.bus.close()
@@ -212,21 +229,27 @@ class WebApp:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    from server.access import loopback
-    if not loopback(args.host):       # viser has no authentication hook (server/live.py WEB_OFF_LOOPBACK)
-        from server.live import web_refusal
-        print(f"web: refusing --host {args.host}: {web_refusal(args.port)}", file=sys.stderr, flush=True)
+    from server.access import TokenError, loopback, read_token
+    try:
+        token = read_token(args.api_token_file)
+    except TokenError as exc:
+        print(f"web: {exc}", file=sys.stderr, flush=True)
+        return 2
+    if not loopback(args.host) and not token:
+        print(f"web: refusing --host {args.host}: it is not a loopback address and the UI would be open to the "
+              f"network; give --api-token-file FILE or set SEIKO_API_TOKEN (the page then needs a login)",
+              file=sys.stderr, flush=True)
         return 2
     logging.basicConfig(level=logging.INFO, format="web: %(levelname)s %(message)s")
     try:
-        app = WebApp(args)
-    except (TimeoutError, ValueError) as exc:     # no robot/control node, or a description it cannot use
+        app = WebApp(args, token)
+    except (TimeoutError, ValueError, OSError) as exc:   # no robot/control node, a bad description, a busy port
         print(f"web: {exc}", file=sys.stderr, flush=True)
         return 1
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGTERM, signal.SIGINT):
             signal.signal(sig, lambda *_: app.stop.set())
-    print(f"web: {app.url}", flush=True)
+    print(f"web: {app.url}" + (" (behind a login: the service's token)" if app.gate else ""), flush=True)
     try:
         app.run()
     finally:
