@@ -6,11 +6,13 @@ description: >
   modes. Success = no fall. Kd = 0.02 as the paper used after Fig. 5.
 seed: 7
 trials: 10
-# The paper's rows are 2, 10, 20, 30 and 40 cm/s. Talos's command filter is bounded at the reference's
-# 0.2 m/s (talos.toml [commands] max_velocity), so the 30 and 40 cm/s rows are left out until that
-# bound is raised with evidence: at 0.5 m/s the joint-rate bounds held a 40 cm/s command to 0.27 m/s
-# and the filter never reached its own bound (tests/test_commands.py).
-rows: {name: speed, label: hand speed, key: sequence.speed, unit: cm/s, scale: 0.01, values: [2, 10, 20]}
+# The paper's rows: 2, 10, 20, 30 and 40 cm/s. Talos's command filter is bounded at the reference's
+# 0.2 m/s (talos.toml [commands] max_velocity, seiko-reference-implementation.md: bang-bang 0.2 m/s,
+# 2 m/s²), which would hold the 30 and 40 cm/s rows to 20 cm/s; the paper ran them, so its grid's
+# commands were not held to that bound. This grid raises the bound to 0.4 m/s for its own runs
+# (robot_config below; Talos's default is unchanged). The joint-rate limits still bound what the hand
+# reaches: each run records the hand speed achieved, and the report prints it per row.
+rows: {name: speed, label: hand speed, key: sequence.speed, unit: cm/s, scale: 0.01, values: [2, 10, 20, 30, 40]}
 columns: {name: mass, label: extra hand mass, key: scenario.model_error.payload.mass, unit: kg, scale: 1.0,
           values: [0, 2, 5, 10, 12]}
 modes:
@@ -42,6 +44,7 @@ scenario:
 # arm_left_4 at the start posture with 12 kg), the arm drops and swings and the robot rocks on its
 # sole edges (CoP at ±0.10 m) until it falls. Used by the retargeting, the controller and MuJoCo.
 robot_config:
+  commands: {max_velocity: [0.4, 1.0]}   # m/s, rad/s: the 40 cm/s row (see the rows' comment)
   joints:
     effort: {"torso_*": 200.0, "arm_*_1_joint": 100.0, "arm_*_2_joint": 100.0, "arm_*_3_joint": 70.0,
              "arm_*_4_joint": 70.0, "arm_*_5_joint": 20.0, "arm_*_6_joint": 8.0, "arm_*_7_joint": 8.0}
@@ -49,8 +52,7 @@ paper:
   source: Rouxel et al., RA-L 2024, Fig. 7 (counts of falls avoided out of 10)
   trials: 10
   counts:
-    # the paper's rows for 2, 10, 20 cm/s (its 30 cm/s rows: 5 1 0 0 0 / 9 8 5 1 0 / 10 9 7 2 0;
-    # 40 cm/s: 5 1 0 0 0 / 9 8 4 0 0 / 9 9 6 1 0)
-    open_loop: [[4, 1, 1, 0, 0], [5, 1, 0, 0, 0], [5, 1, 0, 0, 0]]
-    no_torque_limits: [[9, 8, 7, 6, 6], [9, 8, 7, 5, 3], [9, 8, 4, 1, 1]]
-    full: [[10, 10, 10, 10, 10], [10, 10, 10, 8, 6], [10, 10, 7, 4, 3]]
+    # rows 2, 10, 20, 30, 40 cm/s; columns 0, 2, 5, 10, 12 kg (seiko-papers.md, Fig. 7 grid)
+    open_loop: [[4, 1, 1, 0, 0], [5, 1, 0, 0, 0], [5, 1, 0, 0, 0], [5, 1, 0, 0, 0], [5, 1, 0, 0, 0]]
+    no_torque_limits: [[9, 8, 7, 6, 6], [9, 8, 7, 5, 3], [9, 8, 4, 1, 1], [9, 8, 5, 1, 0], [9, 8, 4, 0, 0]]
+    full: [[10, 10, 10, 10, 10], [10, 10, 10, 8, 6], [10, 10, 7, 4, 3], [10, 9, 7, 2, 0], [9, 9, 6, 1, 0]]
