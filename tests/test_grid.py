@@ -11,7 +11,7 @@ import pytest
 import yaml
 
 from controller.pipeline import ControlPipeline
-from controller.robot import RobotConfigError, robot_from_config
+from controller.robot import RobotConfigError, load_robot, robot_from_config
 from server.grid.generator import Run, build_scenario, effector_start, far_targets, runs
 from server.grid.spec import GRIDS_DIR, load_grid, parse_grid
 from server.grid.task import run_task
@@ -33,15 +33,15 @@ def fig7_data() -> dict:
 
 # --- the grid file ----------------------------------------------------------------------------
 def test_fig7_file_is_the_papers_grid(fig7):
-    assert fig7.rows.values == [2, 10, 20] and fig7.rows.scale == 0.01   # cm/s → m/s (paper: also 30, 40)
+    assert fig7.rows.values == [2, 10, 20, 30, 40] and fig7.rows.scale == 0.01   # cm/s → m/s
     assert fig7.columns.values == [0, 2, 5, 10, 12] and fig7.columns.key == "scenario.model_error.payload.mass"
     assert [m.name for m in fig7.modes] == ["open_loop", "no_torque_limits", "full"]
     assert [m.torque_limits for m in fig7.modes] == [True, False, True]
     assert fig7.trials == 10 and fig7.scenario["controller_gains"]["gain_d"] == 0.02
-    assert len(runs(fig7)) == 450                        # 3 speeds × 5 masses × 10 trials × 3 modes
-    # the paper's overall successes, 30/250, 135/250, 181/250
+    assert len(runs(fig7)) == 750                        # 5 speeds × 5 masses × 10 trials × 3 modes
+    # the paper's overall successes, 30/250, 135/250, 181/250 (0.12 / 0.54 / 0.72)
     paper = [sum(map(sum, fig7.paper.counts[m])) for m in ("open_loop", "no_torque_limits", "full")]
-    assert paper == [18, 91, 128]                         # the paper's counts in those three rows
+    assert paper == [30, 135, 181]
     # the paper's robot: the reference's arm and torso efforts (talos_stump.urdf), the payload at the wrist
     ref = fig7.load_robot()
     efforts = {j: ref.effort_limit[ref.joint_names.index(j)] for j in
@@ -50,6 +50,9 @@ def test_fig7_file_is_the_papers_grid(fig7):
                        "arm_left_5_joint": 20.0, "arm_left_7_joint": 8.0}                   # N·m
     assert ref.effort_limit[ref.joint_names.index("leg_left_4_joint")] == 300.0          # legs: the URDF's
     assert fig7.scenario["model_error"]["payload"]["at"] == "wrist"
+    # the 40 cm/s row: the grid's command bound is 0.4 m/s, Talos's own stays the reference's 0.2 m/s
+    assert ref.commands.max_velocity == (0.4, 1.0)
+    assert load_robot("talos").commands.max_velocity == (0.2, 1.0)
 
 
 @pytest.mark.parametrize("edit, field", [
@@ -71,7 +74,7 @@ def test_bad_grid_files_name_the_field(edit, field):
 
 def test_a_cell_the_robot_refuses_is_named(tmp_path):
     data = fig7_data()
-    data["rows"]["values"] = [2, 60]                      # 0.6 m/s: above the robot's 0.2 m/s command limit
+    data["rows"]["values"] = [2, 60]                      # 0.6 m/s: above the grid's 0.4 m/s command bound
     data.pop("paper")
     path = tmp_path / "g.yaml"
     path.write_text(yaml.safe_dump(data))
