@@ -270,9 +270,11 @@ class SensorSource:
         self.good = v
         self.seq, self.time = 0, 0.0
 
-    def send(self, epoch: int, frames: int, mutate=None) -> None:
-        """``frames`` frames of ``epoch``, one every 3 ms (2 ms of robot time each)."""
+    def send(self, epoch: int, frames: int, mutate=None, stop: threading.Event | None = None) -> None:
+        """``frames`` frames of ``epoch``, one every 3 ms (2 ms of robot time each), or until ``stop``."""
         for _ in range(frames):
+            if stop is not None and stop.is_set():
+                return
             self.writer.values[:] = self.good
             if mutate is not None:
                 mutate(self.writer.values, self.layout.slices)
@@ -332,6 +334,59 @@ def test_a_failing_initialisation_is_an_error_event_and_retried_at_the_next_fram
             assert node.epoch == 7 and node.init_failures == failures     # no failure with valid frames
             assert bus.request(f"{prefix}/control/stats", timeout=10.0)["init_failures"] == node.init_failures
         finally:
+            seen.close()
+            run.close()
+
+
+def test_a_foreign_frame_with_a_new_epoch_leaves_control_and_the_operators_targets(robot, hub, prefix):
+    """Issue 15 item 6: a sensor frame of a new epoch from another publisher re-initialised control
+    and wiped the operator's contacts and targets. Now it is ignored while the robot's own epoch is
+    still arriving, and taken over only once that has stopped for EPOCH_QUIET_S (a restart)."""
+    from server.nodes.control import EPOCH_QUIET_S, ControlNode
+
+    with client(hub, prefix, "control") as cbus, client(hub, prefix, "robot") as robus, \
+            client(hub, prefix, "intruder") as ibus, client(hub, prefix) as bus:
+        node = ControlNode(cbus, robot)
+        run = Running(node)
+        seen = Collector(bus, bus.keys.control_events)
+        genuine, intruder = SensorSource(robot, robus), SensorSource(robot, ibus)
+        time.sleep(0.3)
+        ended = threading.Event()
+        feeding = threading.Thread(target=genuine.send, args=(7, 10_000, None, ended), daemon=True)   # epoch 7
+        feeding.start()
+        try:
+            deadline = time.monotonic() + 10
+            while node.state()["robot_link"] != "ok":
+                assert time.monotonic() < deadline and feeding.is_alive(), node.state()["robot_link_reason"]
+                time.sleep(0.05)
+            z0 = node.state()["effectors"]["left_hand"]["target"][2]          # m, the hand's target before
+            session = node.state()["session"]
+            r = bus.request(bus.keys.control_command, {"type": "move", "effector": "left_hand",
+                                                       "delta": [0.0, 0.0, 0.05]}, timeout=10.0)
+            assert r["ok"], r
+            intruder.send(99, 40)                            # 40 frames of epoch 99 amid epoch 7's
+            assert feeding.is_alive(), "epoch 7 stopped before the intruder was done"
+            assert node.epoch == 7 and node.state()["session"] == session
+            deadline = time.monotonic() + 20.0               # the target goes on to the operator's goal
+            while abs(node.state()["effectors"]["left_hand"]["target"][2] - (z0 + 0.05)) > 1e-3:
+                assert time.monotonic() < deadline and feeding.is_alive(), (z0, node.state()["effectors"]["left_hand"])
+                time.sleep(0.05)
+            texts = [e["text"] for e in seen.json(bus.keys.control_events)]
+            assert not any("robot epoch 99" in t for t in texts), texts
+            warned = [t for t in texts if t.startswith("sensor frame of epoch 99 ignored")]
+            assert len(warned) == 1 and "another publisher" in warned[0], texts   # one per second at most
+            stats = bus.request(f"{prefix}/control/stats", timeout=10.0)
+            assert 1 <= stats["foreign_frames"] <= 40 and stats["epoch"] == 7, stats
+            ended.set()                                      # epoch 7 ends: the robot "restarted"
+            feeding.join(10)
+            time.sleep(EPOCH_QUIET_S + 0.1)
+            intruder.send(99, 100)
+            assert node.epoch == 99
+            texts = [e["text"] for e in seen.json(bus.keys.control_events)]
+            assert any("robot epoch 99: control (re)initialised" in t for t in texts), texts
+        finally:
+            ended.set()
+            feeding.join(15)
             seen.close()
             run.close()
 

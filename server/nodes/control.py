@@ -21,6 +21,16 @@ contacts are centred on the origin at z = 0 (``controller.robot.place_on_floor``
 scenario's initial contacts, and restarts the scenario timeline. The same epoch coming back after a
 loss resumes where it stopped (the robot held the last command meanwhile).
 
+A new epoch is taken only when it is one the robot can have started (issue 15, item 6: a foreign
+publisher's frame with a new epoch re-initialised control and wiped the operator's contacts and
+targets): the first epoch, an epoch announced by a ``reset`` this node forwarded (from the request
+until its reply names the epoch), or any epoch once the current one's frames have stopped for
+:data:`EPOCH_QUIET_S` (the robot node restarted). Otherwise the frame is ignored before anything of
+it is read, counted (``foreign_frames``) and reported as a ``WARN`` event, at most one per second.
+A robot reset by another client than this node is taken :data:`EPOCH_QUIET_S` late (the robot
+holds meanwhile). The bus itself is trusted (loopback by default; across machines, Zenoh's TLS and
+access control, docs/protocol.md).
+
 Failures: a (re)initialisation that raises (a zero IMU quaternion, a posture the contacts cannot
 hold) is an ``ERROR`` event and ``robot_link: lost`` with the reason — nothing is commanded — and is
 tried again on the next frame; a tick that raises is an ``ERROR`` event and is skipped (no command
@@ -66,6 +76,7 @@ from server.scenario import Scenario
 from server.session import ControlSession
 
 ERROR_EVENT_EVERY_S = 1.0     # s, at most one ERROR event per second for a run of failing ticks or initialisations
+EPOCH_QUIET_S = 0.25          # s without a frame of the current epoch before another epoch may take over
 
 
 class ControlNode(CommandService, StatePublisher, SessionStreamer):
@@ -100,7 +111,10 @@ class ControlNode(CommandService, StatePublisher, SessionStreamer):
         self.timing = Timing(robot.dt)
         self.epoch = None
         self.link, self.link_reason = "lost", "no sensor frame yet"
-        self.last_frame = -1e9                      # time.monotonic() of the last frame
+        self.last_frame = -1e9                      # time.monotonic() of the last frame taken
+        self.foreign_frames = 0                     # frames of an epoch the robot cannot have started, ignored
+        self._foreign_warned = -1e9
+        self.expected_epoch, self.expect_reset_until = None, -1e9   # a reset forwarded by this node
         self.sensor_time = None
         self.ticks = 0                              # since the last (re)initialisation
         self.t_init = 0.0                           # robot time (s) of the (re)initialisation
@@ -152,6 +166,7 @@ class ControlNode(CommandService, StatePublisher, SessionStreamer):
             return False
         self.epoch, self.ticks, self.fell = epoch, 0, False
         self._init_failed_epoch = None
+        self.expected_epoch, self.expect_reset_until = None, -1e9
         self.t_init = self.m.time
         self._new_session(epoch)
         self._event("INFO", f"robot epoch {epoch}: control (re)initialised from the measured posture "
@@ -199,7 +214,25 @@ class ControlNode(CommandService, StatePublisher, SessionStreamer):
             self._failed_at = now
         self._failing = True
 
+    def _takes_epoch(self, epoch: int, now: float) -> bool:
+        """Whether a frame of ``epoch`` (not the current one) may re-initialise control (module docstring)."""
+        if self.epoch is None or epoch == self.expected_epoch or now < self.expect_reset_until:
+            return True
+        if now - self.last_frame >= EPOCH_QUIET_S:
+            return True
+        self.foreign_frames += 1
+        if now - self._foreign_warned > ERROR_EVENT_EVERY_S:
+            self._foreign_warned = now
+            self._event("WARN", f"sensor frame of epoch {epoch} ignored: frames of the current epoch {self.epoch} "
+                                f"arrived {1e3 * (now - self.last_frame):.0f} ms ago and no reset was asked "
+                                f"(another publisher on {self.keys.robot_sensors}?); "
+                                f"{self.foreign_frames} ignored so far")
+        return False
+
     def _tick(self, frame, t_in: float) -> None:
+        now = time.monotonic()
+        if frame.epoch != self.epoch and not self._takes_epoch(frame.epoch, now):
+            return
         m, v = self.m, frame.values
         m.time = frame.time
         np.copyto(m.joint_positions, v[self._sl_q])
@@ -208,7 +241,6 @@ class ControlNode(CommandService, StatePublisher, SessionStreamer):
             np.copyto(m.wrenches[name], v[sl])
         np.copyto(m.imu_quaternion, v[self._sl_imu])
         np.copyto(m.imu_angular_velocity, v[self._sl_gyro])
-        now = time.monotonic()
         self.last_frame, self.sensor_time = now, frame.time
         self.timing.arrivals.append(now)
         if frame.epoch != self.epoch and not self._initialise(frame.epoch):

@@ -16,12 +16,16 @@ event stream are its attributes).
 
 from __future__ import annotations
 
+import time
+
 from server.bus import query_json
 from server.nodes.commands import LIVE_MODES, CommandRejected, check_rules, describe, parse_command
 from server.nodes.rate_limit import ClientRates, client_of
 from server.nodes.state import STATS_WINDOW
 from server.protocol import PROTOCOL, error_reply, ok_reply
 from server.scenario import ScenarioError, list_scenarios, load_scenario
+
+RESET_WINDOW_S = 15.0   # s a forwarded reset may take before its new epoch is no longer expected (control.py)
 
 EXPERT = ("override_force", "disturbance")   # refused under --no-expert
 COALESCED = ("move", "velocity")     # superseded by a newer one for the same effector before the next tick
@@ -128,9 +132,16 @@ class CommandService:
                 scenario = load_scenario(cmd.scenario)
             except ScenarioError as exc:
                 raise CommandRejected("reset.scenario", str(exc)) from None
-        result = self._forward(self.keys.robot_request, cmd, "reset", "the robot node did not answer", timeout=10.0,
-                               payload=cmd.model_dump(mode="json", exclude_none=True))
+        self.expect_reset_until = time.monotonic() + RESET_WINDOW_S   # its first frames may come before the reply
+        try:
+            result = self._forward(self.keys.robot_request, cmd, "reset", "the robot node did not answer",
+                                   timeout=10.0, payload=cmd.model_dump(mode="json", exclude_none=True))
+        except BaseException:
+            self.expect_reset_until = -1e9
+            raise
         with self.lock:
+            if result.get("epoch") is not None and result["epoch"] != self.epoch:
+                self.expected_epoch = result["epoch"]
             self.scenario = scenario
             if scenario.controller in LIVE_MODES:
                 self.session.pipeline.control.set_mode(scenario.controller)
@@ -141,7 +152,7 @@ class CommandService:
         with self.lock:
             return {"protocol": PROTOCOL, **self.timing.summary(last), "link": self.link, "epoch": self.epoch,
                     "tick_errors": self.tick_errors, "init_failures": self.init_failures,
-                    "publish_errors": self.publish_errors}
+                    "publish_errors": self.publish_errors, "foreign_frames": self.foreign_frames}
 
     def _stats_query(self, query) -> dict:
         """``?last=N``: N an integer ≥ 1 (ticks), capped to the window (``STATS_WINDOW``); anything
