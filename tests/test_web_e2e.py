@@ -174,13 +174,15 @@ class Live:
     """``seiko run`` as a subprocess on free loopback ports, its output collected on a thread.
 
     ``realtime``: None runs the README's ``seiko run`` with its default real-time policy (the test);
-    ``"fifo"``, ``"nice"``, ``"off"`` add ``--realtime`` (``bench/bench_page_load.py``)."""
+    ``"fifo"``, ``"nice"``, ``"off"`` add ``--realtime`` (``bench/bench_page_load.py``).
+    ``scenario``: a shipped scenario's name instead of the test's own (``bench/ui_screenshot.py``)."""
 
-    def __init__(self, tmp: Path, realtime: str | None = None):
+    def __init__(self, tmp: Path, realtime: str | None = None, scenario: str | None = None):
         self.prefix = f"e2e{os.getpid()}"
         self.bus_port, api_port, self.web_port = free_port(), free_port(), free_port()
-        scenario = tmp / "web_e2e.yaml"
-        scenario.write_text(SCENARIO, encoding="utf-8")
+        if scenario is None:
+            scenario = tmp / "web_e2e.yaml"
+            scenario.write_text(SCENARIO, encoding="utf-8")
         env = dict(os.environ, OPENBLAS_NUM_THREADS="1", PYTHONUNBUFFERED="1")
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "server.cli", "run", "--scenario", str(scenario), "--prefix", self.prefix,
