@@ -321,6 +321,8 @@ if part == "doors":
                     "SameSite=Strict" in headers.get("set-cookie", "")]
     status, _, page = get("/", {"Cookie": cookie, "Accept-Encoding": "identity"})
     out["page with login"] = [status, b"<!doctype html>" in page[:200].lower()]
+    status, headers, body = get("/", {"Cookie": cookie, "Accept-Encoding": "identity"}, "HEAD")
+    out["head with login"] = [status, int(headers.get("content-length", -1)) == len(page), body == b""]
     out["forged cookie"] = get("/", {"Cookie": "seiko_ui=9999999999.00", "Accept": "text/html"})[0]
     out["socket without login"] = asyncio.run(socket({}))
     out["socket with login"] = asyncio.run(socket({"Cookie": cookie}))
@@ -402,6 +404,7 @@ def test_off_loopback_the_web_ui_needs_a_login_and_seiko_run_puts_it_behind_one(
     assert ui["wrong tokens"] == [401] * 4
     assert ui["login"] == [303, "/", "seiko_ui", True, True]
     assert ui["page with login"] == [200, True]          # viser's page, through the gate
+    assert ui["head with login"] == [200, True, True]
     assert ui["forged cookie"] == 303
     assert ui["socket without login"] == [403]
     status, subprotocol, binary, size = ui["socket with login"]

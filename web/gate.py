@@ -135,11 +135,9 @@ class UiGate:
         if method not in ("GET", "HEAD"):
             return await _respond(send, 405, envelope("method", f"{method}: the UI serves GET and HEAD only",
                                                       "invalid"), "application/json", [(b"allow", b"GET, HEAD")])
-        target = scope["raw_path"].decode("latin-1") + (f"?{scope['query_string'].decode('latin-1')}"
-                                                         if scope.get("query_string") else "")
         encoding = next((v for k, v in scope["headers"] if k.lower() == b"accept-encoding"), b"identity")
-        try:
-            status, headers, body = await asyncio.wait_for(self._fetch(method, target, encoding), UPSTREAM_TIMEOUT_S)
+        try:          # viser's server answers GET only: a HEAD is its GET without the body
+            status, headers, body = await asyncio.wait_for(self._fetch(_target(scope), encoding), UPSTREAM_TIMEOUT_S)
         except (OSError, TimeoutError, h11.ProtocolError) as exc:
             return await _respond(send, 502, envelope("upstream", f"the viser server did not answer: {exc!r}",
                                                       "unavailable"), "application/json")
@@ -152,6 +150,8 @@ class UiGate:
     async def _login(self, scope, receive, send):
         client = (scope.get("client") or ("?", 0))[0]
         now = time.monotonic()
+        for address in [a for a, times in self._failures.items() if not times or now - times[-1] > FAILURE_WINDOW_S]:
+            del self._failures[address]                    # windows that have passed
         recent = self._failures.setdefault(client, deque())
         while recent and now - recent[0] > FAILURE_WINDOW_S:
             recent.popleft()
@@ -177,19 +177,19 @@ class UiGate:
         except UnicodeDecodeError:
             given = []
         if len(given) == 1 and hmac.compare_digest(given[0].encode("utf-8"), self.token):
-            recent.clear()
+            self._failures.pop(client, None)
             cookie = f"{COOKIE}={self.session_cookie()}; Max-Age={SESSION_S}; Path=/; HttpOnly; SameSite=Strict"
             return await _respond(send, 303, b"", "text/plain", [(b"location", b"/"), (b"set-cookie", cookie.encode())])
         recent.append(now)
         return await _respond(send, 401, _login_page("That is not the token."), "text/html; charset=utf-8")
 
-    async def _fetch(self, method: str, target: str, encoding: bytes):
-        """(status, headers, body) of one request to viser (which answers with a length and closes)."""
+    async def _fetch(self, target: str, encoding: bytes):
+        """(status, headers, body) of one GET to viser (which answers with a length and closes)."""
         host, port = self.upstream
         reader, writer = await asyncio.open_connection(host, port)
         try:
             conn = h11.Connection(h11.CLIENT)
-            writer.write(conn.send(h11.Request(method=method, target=target, headers=[
+            writer.write(conn.send(h11.Request(method="GET", target=target, headers=[
                 ("Host", f"{host}:{port}"), ("Accept-Encoding", encoding), ("Connection", "close")])))
             writer.write(conn.send(h11.EndOfMessage()))
             await writer.drain()
@@ -216,11 +216,9 @@ class UiGate:
         if not self.allowed(scope["headers"]):
             return await send({"type": "websocket.close", "code": 1008})      # before accept: 403
         host, port = self.upstream
-        target = scope["raw_path"].decode("latin-1") + (f"?{scope['query_string'].decode('latin-1')}"
-                                                         if scope.get("query_string") else "")
         try:
             upstream = await websockets.asyncio.client.connect(
-                f"ws://{host}:{port}{target}", subprotocols=scope.get("subprotocols") or None,
+                f"ws://{host}:{port}{_target(scope)}", subprotocols=scope.get("subprotocols") or None,
                 max_size=MAX_WS_BYTES, compression=None, open_timeout=UPSTREAM_TIMEOUT_S)
         except (OSError, TimeoutError, websockets.exceptions.WebSocketException):
             return await send({"type": "websocket.close", "code": 1011})
@@ -248,6 +246,13 @@ class UiGate:
                 task.cancel()
             await asyncio.gather(*tasks, return_exceptions=True)
             await upstream.close()
+
+
+def _target(scope) -> str:
+    """The request target (path and query, as received) of an ASGI scope."""
+    path = scope.get("raw_path") or scope["path"].encode("utf-8")
+    query = scope.get("query_string") or b""
+    return (path + (b"?" + query if query else b"")).decode("latin-1")
 
 
 def _login_page(error: str = "") -> bytes:
