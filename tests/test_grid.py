@@ -241,3 +241,25 @@ def test_fig7_robot_holds_12_kg_at_the_wrist_under_full_control(fig7):
     assert peak["ratio"] < 0.5                        # measured 0.461 (arm_left_4)
     assert peak["hand_m"] < 0.01                      # m, measured 0.0077
     assert peak["cop_m"] < 0.06                       # m, measured 0.053 (the URDF's arm: 0.10, the edge)
+
+
+def test_the_docs_fig7_section_is_what_the_kept_results_file_gives():
+    """docs/paper_results.md and docs/benchmarks.md carry the report of docs/figures/fig7.results.jsonl
+    verbatim (`seiko grid report`), and fig7.counts.json its counts: the docs cannot drift from the runs."""
+    import json
+    from pathlib import Path
+
+    from server.grid.report import markdown, report_records
+    from server.grid.results import cell_counts, read_results
+
+    docs = Path(__file__).parents[1] / "docs"
+    grid = load_grid("fig7")
+    records = report_records(grid, read_results(docs / "figures" / "fig7.results.jsonl"))
+    assert len(records) >= 383 and {r["code_version"] for r in records} == {"bcac3f2e6b18"}
+    text = markdown(grid, records).strip()
+    for page in ("paper_results.md", "benchmarks.md"):
+        assert text in (docs / page).read_text(encoding="utf-8"), page
+    counts = json.loads((docs / "figures" / "fig7.counts.json").read_text(encoding="utf-8"))
+    for mode in grid.modes:
+        got = dict(zip(("successes", "finished", "errors"), cell_counts(records, grid, mode.name)))
+        assert json.loads(json.dumps(got)) == counts[mode.name], mode.name
