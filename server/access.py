@@ -131,19 +131,14 @@ class Gate:
 
     async def _chunked(self, scope, receive, send):
         """A body without ``Content-Length``: read it here up to the limit, then replay it."""
-        parts, size = [], 0
-        while True:
-            message = await receive()
-            if message["type"] != "http.request":
-                return
-            size += len(message.get("body", b""))
-            if size > self.max_body:
-                return await _refuse(send, 413, "body", f"more than {self.max_body} bytes; the limit is "
-                                     f"{self.max_body} bytes", "invalid")
-            parts.append(message.get("body", b""))
-            if not message.get("more_body", False):
-                break
-        body, done = b"".join(parts), False
+        try:
+            body = await read_body(receive, self.max_body)
+        except BodyTooLarge:
+            return await _refuse(send, 413, "body", f"more than {self.max_body} bytes; the limit is "
+                                 f"{self.max_body} bytes", "invalid")
+        if body is None:
+            return
+        done = False
 
         async def replay():
             nonlocal done
@@ -152,6 +147,26 @@ class Gate:
             done = True
             return {"type": "http.request", "body": body, "more_body": False}
         return await self.app(scope, replay, send)
+
+
+class BodyTooLarge(ValueError):
+    """A request body passed the limit :func:`read_body` was given."""
+
+
+async def read_body(receive, limit: int) -> bytes | None:
+    """The whole body of an ASGI HTTP request, counted as it arrives: :class:`BodyTooLarge` as soon
+    as it passes ``limit`` bytes (the rest is never read), None if the client went away."""
+    parts, size = [], 0
+    while True:
+        message = await receive()
+        if message["type"] != "http.request":
+            return None
+        size += len(message.get("body", b""))
+        if size > limit:
+            raise BodyTooLarge(size)
+        parts.append(message.get("body", b""))
+        if not message.get("more_body", False):
+            return b"".join(parts)
 
 
 _PADDED_AUTH = re.compile(rb"(?im)^(authorization[ \t]*:[^\r\n]*?)([ \t]+)(\r?)$")

@@ -37,7 +37,7 @@ from urllib.parse import parse_qs
 
 import h11
 
-from server.access import ExactHeaderProtocol, authorised, envelope
+from server.access import BodyTooLarge, ExactHeaderProtocol, authorised, envelope, read_body
 
 COOKIE = "seiko_ui"
 SESSION_S = 12 * 3600            # s a login lasts
@@ -160,20 +160,15 @@ class UiGate:
             return await _respond(send, 429, _login_page(f"Too many wrong tokens from {client}: try again in "
                                                          f"{wait} s."), "text/html; charset=utf-8",
                                   [(b"retry-after", str(wait).encode())])
-        body, size = [], 0
-        while True:
-            message = await receive()
-            if message["type"] != "http.request":
-                return
-            size += len(message.get("body", b""))
-            if size > MAX_LOGIN_BYTES:
-                return await _respond(send, 413, envelope("body", f"more than {MAX_LOGIN_BYTES} bytes; the "
-                                                          "login form is smaller", "invalid"), "application/json")
-            body.append(message.get("body", b""))
-            if not message.get("more_body", False):
-                break
         try:
-            given = parse_qs(b"".join(body).decode("utf-8"), keep_blank_values=True).get("token", [])
+            body = await read_body(receive, MAX_LOGIN_BYTES)
+        except BodyTooLarge:
+            return await _respond(send, 413, envelope("body", f"more than {MAX_LOGIN_BYTES} bytes; the "
+                                                      "login form is smaller", "invalid"), "application/json")
+        if body is None:
+            return
+        try:
+            given = parse_qs(body.decode("utf-8"), keep_blank_values=True).get("token", [])
         except UnicodeDecodeError:
             given = []
         if len(given) == 1 and hmac.compare_digest(given[0].encode("utf-8"), self.token):
