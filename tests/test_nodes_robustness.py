@@ -380,7 +380,12 @@ def test_a_foreign_frame_with_a_new_epoch_leaves_control_and_the_operators_targe
             ended.set()                                      # epoch 7 ends: the robot "restarted"
             feeding.join(10)
             time.sleep(EPOCH_QUIET_S + 0.1)
-            intruder.send(99, 100)
+
+            def zero_quaternion(v, sl):
+                v[sl["imu_quaternion"]] = 0.0
+            intruder.send(99, 20, zero_quaternion)           # the new epoch's first frames cannot initialise...
+            assert node.epoch == 7 and node.init_failures >= 1
+            intruder.send(99, 30)                            # ...and its next valid ones do, at once (< 0.25 s)
             assert node.epoch == 99
             texts = [e["text"] for e in seen.json(bus.keys.control_events)]
             assert any("robot epoch 99: control (re)initialised" in t for t in texts), texts

@@ -216,8 +216,9 @@ class ControlNode(CommandService, StatePublisher, SessionStreamer):
 
     def _takes_epoch(self, epoch: int, now: float) -> bool:
         """Whether a frame of ``epoch`` (not the current one) may re-initialise control (module docstring)."""
-        if self.epoch is None or epoch == self.expected_epoch or now < self.expect_reset_until:
-            return True
+        if self.epoch is None or epoch in (self.expected_epoch, self._init_failed_epoch) \
+                or now < self.expect_reset_until:
+            return True                     # (an epoch taken whose initialisation failed is retried)
         if now - self.last_frame >= EPOCH_QUIET_S:
             return True
         self.foreign_frames += 1
