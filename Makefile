@@ -35,7 +35,7 @@ $(BIN)/seiko: pyproject.toml
 # itself (≈ 15 s here), every test worker and node at once
 $(VENV)/.compiled: $(BIN)/seiko controller/kernels.py
 	$(BIN)/python -m compileall -q controller server sim web scenarios bench tests examples
-	OPENBLAS_NUM_THREADS=1 $(BIN)/python -c "from server.runner import ScenarioRunner; \
+	OPENBLAS_NUM_THREADS=1 $(BIN)/python -c "from seiko_teleop.server.runner import ScenarioRunner; \
 		[ScenarioRunner(s, controller=c, meshes=False).run(duration=0.1) for s, c in \
 		 (('wall_push', 'seiko'), ('hand_push', 'kinematic'), ('g1/wall_push', 'seiko'))]"
 	touch $@

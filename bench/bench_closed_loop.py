@@ -18,9 +18,9 @@ import json  # noqa: E402
 
 from machine import machine, stall_probe  # noqa: E402
 
-from controller import load_robot  # noqa: E402
-from server.runner import ScenarioRunner  # noqa: E402
-from server.scenario import load_scenario  # noqa: E402
+from seiko_teleop.controller import load_robot  # noqa: E402
+from seiko_teleop.server.runner import ScenarioRunner  # noqa: E402
+from seiko_teleop.server.scenario import load_scenario  # noqa: E402
 
 
 def main() -> None:

@@ -22,9 +22,9 @@ import numpy as np  # noqa: E402
 import pinocchio as pin  # noqa: E402
 from machine import machine  # noqa: E402
 
-from controller import load_robot  # noqa: E402
-from server.runner import ScenarioRunner  # noqa: E402
-from server.scenario import parse_scenario  # noqa: E402
+from seiko_teleop.controller import load_robot  # noqa: E402
+from seiko_teleop.server.runner import ScenarioRunner  # noqa: E402
+from seiko_teleop.server.scenario import parse_scenario  # noqa: E402
 
 
 def stats(a) -> dict:

@@ -32,9 +32,9 @@ import json  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from controller import load_robot  # noqa: E402
-from server.runner import ScenarioRunner  # noqa: E402
-from server.scenario import load_scenario  # noqa: E402
+from seiko_teleop.controller import load_robot  # noqa: E402
+from seiko_teleop.server.runner import ScenarioRunner  # noqa: E402
+from seiko_teleop.server.scenario import load_scenario  # noqa: E402
 
 
 def peaks(signal: np.ndarray, min_spacing: int) -> np.ndarray:
@@ -105,7 +105,7 @@ def main() -> None:
     if args.plant is not None:
         extra["preset"] = args.plant
     if extra:
-        from sim import ModelError
+        from seiko_teleop.sim import ModelError
         merged = {**(base.model_error.model_dump(exclude_unset=True) if base.model_error else {}), **extra}
         base = base.model_copy(update={"model_error": ModelError.model_validate(merged)})
     if args.pushes is not None:

@@ -37,8 +37,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from server.live import web_available  # noqa: E402
-from server.nodes.harness import LocalStack, free_port  # noqa: E402
+from seiko_teleop.server.live import web_available  # noqa: E402
+from seiko_teleop.server.nodes.harness import LocalStack, free_port  # noqa: E402
 
 
 def cpu_seconds(pid: int) -> float:
@@ -148,7 +148,7 @@ def main(argv=None) -> int:
     p.add_argument("--client-realtime", choices=("fifo", "nice", "off"), default="fifo",
                    help="scheduling of this measuring client (it stands for a front end)")
     args = p.parse_args(argv)
-    from server.live import realtime_process
+    from seiko_teleop.server.live import realtime_process
     realtime_process(args.client_realtime)
     load0 = os.getloadavg()
     work = Path(tempfile.mkdtemp(prefix="bench_live_"))

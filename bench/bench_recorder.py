@@ -54,7 +54,7 @@ def capture(path: Path, seconds: float) -> dict:
     """``seconds`` of the live stream of a real stack, one JSON line ``[kind, message]`` per message."""
     from bench_soak import Operator
 
-    from server.nodes.harness import LocalStack
+    from seiko_teleop.server.nodes.harness import LocalStack
 
     msgs: list[tuple[str, str]] = []
     with LocalStack() as stack:
@@ -89,10 +89,10 @@ def load(path: Path) -> list[tuple[str, dict]]:
 
 def replay(path: Path, minutes: float, footer: bool) -> dict:
     """The captured stream into a file recording for ``minutes`` simulated minutes (this process)."""
-    from controller import load_robot
-    from server import rrd_files
-    from server.nodes.recorder import LiveRecorder
-    from server.recording import Recorder
+    from seiko_teleop.controller import load_robot
+    from seiko_teleop.server import rrd_files
+    from seiko_teleop.server.nodes.recorder import LiveRecorder
+    from seiko_teleop.server.recording import Recorder
 
     msgs = [(k, m) for k, m in load(path) if k != "session"]
     times = [m["time"] for k, m in msgs if k == "state" and m.get("time") is not None]
@@ -130,10 +130,10 @@ def replay(path: Path, minutes: float, footer: bool) -> dict:
 
 def session_scenario(path: Path, commands: int) -> dict:
     """SessionLog.scenario and to_yaml for ``commands`` commands made of the captured ones."""
-    from controller import load_robot
-    from server.messages import SessionMessage
-    from server.scenario import RobotInfo
-    from server.session_stream import SessionLog
+    from seiko_teleop.controller import load_robot
+    from seiko_teleop.server.messages import SessionMessage
+    from seiko_teleop.server.scenario import RobotInfo
+    from seiko_teleop.server.session_stream import SessionLog
 
     sess = [m for k, m in load(path) if k == "session"]
     start = next(m for m in sess if m["seq"] == 0)

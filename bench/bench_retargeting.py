@@ -30,7 +30,7 @@ import time  # noqa: E402
 import numpy as np  # noqa: E402
 from machine import cpu_model  # noqa: E402
 
-from controller import Retargeter, load_robot  # noqa: E402
+from seiko_teleop.controller import Retargeter, load_robot  # noqa: E402
 
 
 def stats(samples_s: list[float]) -> dict[str, float]:

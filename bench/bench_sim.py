@@ -31,8 +31,8 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 from machine import cpu_model  # noqa: E402
 
-from controller.robot import load_robot  # noqa: E402
-from sim import Simulation  # noqa: E402
+from seiko_teleop.controller.robot import load_robot  # noqa: E402
+from seiko_teleop.sim import Simulation  # noqa: E402
 
 
 def stats_us(samples_s) -> dict[str, float]:

@@ -40,9 +40,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import machine  # noqa: E402
 
-from server.live import web_available  # noqa: E402
-from server.nodes.harness import LocalStack, free_port  # noqa: E402
-from server.nodes.state import STATS_WINDOW  # noqa: E402
+from seiko_teleop.server.live import web_available  # noqa: E402
+from seiko_teleop.server.nodes.harness import LocalStack, free_port  # noqa: E402
+from seiko_teleop.server.nodes.state import STATS_WINDOW  # noqa: E402
 
 
 def rss_mb(pid: int) -> float | None:

@@ -29,8 +29,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import machine  # noqa: E402
 
-from server.live import web_available  # noqa: E402
-from server.nodes.harness import api_health, free_port  # noqa: E402
+from seiko_teleop.server import SEIKO_CLI
+from seiko_teleop.server.live import web_available  # noqa: E402
+from seiko_teleop.server.nodes.harness import api_health, free_port  # noqa: E402
 
 NODES = {"robot", "control", "recorder", "api"}
 
@@ -38,7 +39,7 @@ NODES = {"robot", "control", "recorder", "api"}
 def one_start(timeout: float) -> float:
     """s from ``Popen`` to a health reply with every node up and the robot link ok."""
     api_port = free_port()
-    args = [sys.executable, "-m", "server.cli", "run", "--bus-port", str(free_port()), "--api-port", str(api_port),
+    args = [*SEIKO_CLI, "run", "--bus-port", str(free_port()), "--api-port", str(api_port),
             "--web-port", str(free_port()), "--prefix", f"start{os.getpid()}_{time.monotonic_ns()}",
             "--rerun-grpc-port", str(free_port()), "--rerun-web-port", str(free_port()), "--realtime", "off"]
     env = dict(os.environ, OPENBLAS_NUM_THREADS="1")

@@ -1,8 +1,9 @@
 """Whole closed-loop runs of two builds of the tick, compared (issue 18: "every paper scenario keeps
 its outcome and its measured forces stay within 0.5 N of the NumPy path's, RMS over the run").
 
-Run it once per checkout, with that checkout's interpreter and as its working directory, so that it
-imports that checkout's ``controller/`` and ``server/``; then compare the two directories::
+Run it once per checkout, as its working directory: it imports the project from there
+(``bench/checkout.py``: the ``seiko_teleop`` namespace mapped onto that checkout's folders, whichever
+environment's interpreter runs it); then compare the two directories::
 
     cd OLD_TREE && OLD_TREE/.venv/bin/python NEW_TREE/bench/compare_tick_paths.py save /tmp/ticks_old
     cd NEW_TREE && .venv/bin/python bench/compare_tick_paths.py save /tmp/ticks_new
@@ -27,15 +28,17 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, os.getcwd())           # the checkout being measured (see the docstring)
-sys.path.insert(1, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from checkout import use_checkout  # noqa: E402
+
+use_checkout(os.getcwd())                 # the checkout being measured (see the docstring)
 
 PAPER_CLOSED_LOOP = ("wall_push", "contact_switch", "hand_support_disturbance", "far_reach_payload",
                      "inconsistent_reference", "torso_pushes", "step_up")
 
 
 def save(out: Path, scenarios: list[str]) -> None:
-    from server.runner import ScenarioRunner
+    from seiko_teleop.server.runner import ScenarioRunner
 
     out.mkdir(parents=True, exist_ok=True)
     for name in scenarios:

@@ -26,9 +26,9 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from controller import load_robot  # noqa: E402
-from server.runner import ScenarioRunner  # noqa: E402
-from server.scenario import load_scenario  # noqa: E402
+from seiko_teleop.controller import load_robot  # noqa: E402
+from seiko_teleop.server.runner import ScenarioRunner  # noqa: E402
+from seiko_teleop.server.scenario import load_scenario  # noqa: E402
 
 OUT = Path(__file__).resolve().parents[1] / "docs" / "figures"
 COMPONENTS = {"fx": 0, "fy": 1, "fz": 2}
@@ -57,7 +57,7 @@ def on_plant(scenario, plant: str | None):
     """``scenario`` with its model error's preset replaced by ``plant`` (None: unchanged)."""
     if plant is None:
         return scenario
-    from sim import ModelError
+    from seiko_teleop.sim import ModelError
 
     keys = scenario.model_error.model_dump(exclude_unset=True) if scenario.model_error else {}
     return scenario.model_copy(update={"model_error": ModelError.model_validate({**keys, "preset": plant})})

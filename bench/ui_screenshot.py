@@ -30,7 +30,7 @@ sys.path[:0] = [str(ROOT), str(ROOT / "tests")]
 import test_web_e2e as e2e  # noqa: E402
 
 from bench.machine import machine, stall_probe  # noqa: E402
-from server.scenario import load_scenario  # noqa: E402
+from seiko_teleop.server.scenario import load_scenario  # noqa: E402
 
 
 def main() -> None:

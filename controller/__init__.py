@@ -11,13 +11,13 @@ To run SEIKO in your own loop (``examples/own_loop.py``)::
     theta, report = pipeline.tick(Measurements(...))      # every robot.dt: joint position commands (rad)
 """
 
-from controller.errors import CommandError, SeikoError, SensorError, SolverError
-from controller.estimation import Measurements
-from controller.pipeline import MODES, ControlPipeline, TickReport
-from controller.robot import EffectorConfig, Robot, load_robot, place_on_floor
-from controller.seiko_controller import SeikoController
-from controller.switching import Phase
-from controller.teleop import Retargeter, StepReport
+from seiko_teleop.controller.errors import CommandError, SeikoError, SensorError, SolverError
+from seiko_teleop.controller.estimation import Measurements
+from seiko_teleop.controller.pipeline import MODES, ControlPipeline, TickReport
+from seiko_teleop.controller.robot import EffectorConfig, Robot, load_robot, place_on_floor
+from seiko_teleop.controller.seiko_controller import SeikoController
+from seiko_teleop.controller.switching import Phase
+from seiko_teleop.controller.teleop import Retargeter, StepReport
 
 __all__ = ["MODES", "CommandError", "ControlPipeline", "EffectorConfig", "Measurements", "Phase", "Retargeter",
            "Robot", "SeikoController", "SeikoError", "SensorError", "SolverError", "StepReport", "TickReport",

@@ -13,8 +13,8 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from controller.geometry import clamp_norm, norm, rotate_world, rotation_error
-from controller.robot import ContactControlConfig, Robot
+from seiko_teleop.controller.geometry import clamp_norm, norm, rotate_world, rotation_error
+from seiko_teleop.controller.robot import ContactControlConfig, Robot
 
 
 def deadband(x: np.ndarray, width: float) -> np.ndarray:

@@ -20,8 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from controller.geometry import clamp_norm, norm, rotate_world, rotation_error
-from controller.robot import CommandConfig
+from seiko_teleop.controller.geometry import clamp_norm, norm, rotate_world, rotation_error
+from seiko_teleop.controller.robot import CommandConfig
 
 
 def bang_bang_step(x: np.ndarray, v: np.ndarray, target: np.ndarray, vmax: float, amax: float,

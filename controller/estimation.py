@@ -21,9 +21,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import pinocchio as pin
 
-from controller.errors import SensorError
-from controller.robot import Robot
-from controller.torque_force import torque_force_estimators
+from seiko_teleop.controller.errors import SensorError
+from seiko_teleop.controller.robot import Robot
+from seiko_teleop.controller.torque_force import torque_force_estimators
 
 #: accepted ‖q‖ of the IMU quaternion (it is normalised before use)
 QUATERNION_NORM_TOLERANCE = 0.01

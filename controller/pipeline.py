@@ -16,12 +16,18 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from controller.admittance import EffectorAdmittance, free_effector_twist
-from controller.errors import CommandError, SensorError, SolverError
-from controller.estimation import LowPass, Measurements, TorqueLimitAdaptation, WrenchEstimator, check_measurements
-from controller.robot import Robot
-from controller.seiko_controller import SeikoController
-from controller.teleop import Retargeter, StepReport
+from seiko_teleop.controller.admittance import EffectorAdmittance, free_effector_twist
+from seiko_teleop.controller.errors import CommandError, SensorError, SolverError
+from seiko_teleop.controller.estimation import (
+    LowPass,
+    Measurements,
+    TorqueLimitAdaptation,
+    WrenchEstimator,
+    check_measurements,
+)
+from seiko_teleop.controller.robot import Robot
+from seiko_teleop.controller.seiko_controller import SeikoController
+from seiko_teleop.controller.teleop import Retargeter, StepReport
 
 MODES = ("kinematic", "open_loop", "admittance", "seiko")
 #: the modes that command a robot (the live service's), the closed-loop SEIKO Controller first

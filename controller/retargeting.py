@@ -23,13 +23,19 @@ import numpy as np
 import pinocchio as pin
 import proxsuite
 
-from controller.contacts import PLANE_ROWS, POINT_ROWS, plane_polytope_matrix, point_polytope_matrix, polytope_offset
-from controller.dense_qp import NOT_RUN, SOLVED, DenseQP
-from controller.equilibrium import EquilibriumModel
-from controller.errors import SolverError
-from controller.kernels import retargeting_qp_data
-from controller.robot import Robot
-from controller.switching import ContactState
+from seiko_teleop.controller.contacts import (
+    PLANE_ROWS,
+    POINT_ROWS,
+    plane_polytope_matrix,
+    point_polytope_matrix,
+    polytope_offset,
+)
+from seiko_teleop.controller.dense_qp import NOT_RUN, SOLVED, DenseQP
+from seiko_teleop.controller.equilibrium import EquilibriumModel
+from seiko_teleop.controller.errors import SolverError
+from seiko_teleop.controller.kernels import retargeting_qp_data
+from seiko_teleop.controller.robot import Robot
+from seiko_teleop.controller.switching import ContactState
 
 RATE_RELAXATION = 10.0   # × wrench-rate limits in the fallback solve of an infeasible tick
 

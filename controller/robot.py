@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from controller.robot_config import (  # noqa: F401 - the config types are part of this module's API
+from seiko_teleop.controller.robot_config import (  # noqa: F401 - the config types are part of this module's API
     ROBOTS_DIR,
     CommandConfig,
     ContactControlConfig,
@@ -31,7 +31,7 @@ from controller.robot_config import (  # noqa: F401 - the config types are part 
     parse_config,
     read_config,
 )
-from controller.robots import DEFAULT_ROBOT
+from seiko_teleop.controller.robots import DEFAULT_ROBOT
 
 
 @dataclass

@@ -19,7 +19,7 @@ from typing import Literal
 
 import numpy as np
 
-from controller.errors import SeikoError
+from seiko_teleop.controller.errors import SeikoError
 
 ROBOTS_DIR = Path(__file__).parent / "robots"
 FORCE_SOURCES = ("ft", "joint_torques")

@@ -20,12 +20,12 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from controller.dense_qp import DenseQP
-from controller.equilibrium import EquilibriumModel
-from controller.errors import SolverError
-from controller.geometry import rotation_error
-from controller.kernels import controller_qp_data
-from controller.robot import Robot
+from seiko_teleop.controller.dense_qp import DenseQP
+from seiko_teleop.controller.equilibrium import EquilibriumModel
+from seiko_teleop.controller.errors import SolverError
+from seiko_teleop.controller.geometry import rotation_error
+from seiko_teleop.controller.kernels import controller_qp_data
+from seiko_teleop.controller.robot import Robot
 
 
 class SeikoController:

@@ -19,8 +19,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from controller.errors import CommandError
-from controller.robot import EffectorConfig, Robot
+from seiko_teleop.controller.errors import CommandError
+from seiko_teleop.controller.robot import EffectorConfig, Robot
 
 
 class Phase(enum.Enum):

@@ -14,12 +14,12 @@ from dataclasses import dataclass, field
 import numpy as np
 import pinocchio as pin
 
-from controller.commands import Goal, PoseCommandFilter
-from controller.errors import CommandError, SolverError, check_finite
-from controller.geometry import frame_from_normal, quat_xyzw_to_matrix
-from controller.retargeting import RetargetingQP, RetargetingState, StaticInverseDynamics
-from controller.robot import Robot
-from controller.switching import ContactSwitcher, Phase
+from seiko_teleop.controller.commands import Goal, PoseCommandFilter
+from seiko_teleop.controller.errors import CommandError, SolverError, check_finite
+from seiko_teleop.controller.geometry import frame_from_normal, quat_xyzw_to_matrix
+from seiko_teleop.controller.retargeting import RetargetingQP, RetargetingState, StaticInverseDynamics
+from seiko_teleop.controller.robot import Robot
+from seiko_teleop.controller.switching import ContactSwitcher, Phase
 
 #: consecutive failed ticks (100 ms at 500 Hz) after which the unloadings in progress are cancelled:
 #: a held state repeats the same problem, so an unloading the QP cannot continue would freeze the

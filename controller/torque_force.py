@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from controller.robot import Robot, RobotConfigError
+from seiko_teleop.controller.robot import Robot, RobotConfigError
 
 LOCAL = pin.ReferenceFrame.LOCAL
 

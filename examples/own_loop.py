@@ -17,16 +17,12 @@ returns them from :func:`run` (m, N).
 from __future__ import annotations
 
 import argparse
-import sys
-from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))   # run from a checkout without installing
-
-from controller import ControlPipeline, load_robot, place_on_floor  # noqa: E402
-from sim import Simulation  # noqa: E402
+from seiko_teleop.controller import ControlPipeline, load_robot, place_on_floor
+from seiko_teleop.sim import Simulation
 
 
 def run(seconds: float = 3.0, dx: float = 0.05, dz: float = 0.05, hand: str = "left_hand") -> dict:

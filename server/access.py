@@ -31,7 +31,7 @@ from pathlib import Path
 import h11
 from uvicorn.protocols.http.h11_impl import H11Protocol
 
-from server.protocol import PROTOCOL
+from seiko_teleop.server.protocol import PROTOCOL
 
 TOKEN_ENV = "SEIKO_API_TOKEN"
 MAX_BODY_BYTES = 64 * 1024          # the largest command is < 1 KiB

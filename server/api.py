@@ -35,9 +35,17 @@ from fastapi.security import HTTPBearer
 from pydantic import BaseModel, ConfigDict, Field, create_model
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from server.access import MAX_BODY_BYTES, Gate
-from server.api_schema import RULES_TEXT, EventItem, HealthBody, RecordingItem, live_modes, narrow, responses
-from server.nodes.commands import (
+from seiko_teleop.server.access import MAX_BODY_BYTES, Gate
+from seiko_teleop.server.api_schema import (
+    RULES_TEXT,
+    EventItem,
+    HealthBody,
+    RecordingItem,
+    live_modes,
+    narrow,
+    responses,
+)
+from seiko_teleop.server.nodes.commands import (
     RECORDING_NAME,
     VELOCITY_DURATION,
     VELOCITY_MAX_DURATION,
@@ -50,8 +58,8 @@ from server.nodes.commands import (
     field_path,
     parse_command,
 )
-from server.protocol import PROTOCOL, protocol_ok
-from server.scenario import Contact, Move, Positive, Push, RobotInfo, list_scenarios
+from seiko_teleop.server.protocol import PROTOCOL, protocol_ok
+from seiko_teleop.server.scenario import Contact, Move, Positive, Push, RobotInfo, list_scenarios
 
 STATUS = {"invalid": 422, "refused": 409, "not_found": 404, "unavailable": 503}
 STATE_MAX_AGE = 1.0             # s: an older state means the control node is gone

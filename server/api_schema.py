@@ -11,7 +11,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, StrictFloat, StrictInt, StrictStr, create_model
 
-from server.nodes.commands import LIVE_MODES
+from seiko_teleop.server.nodes.commands import LIVE_MODES
 
 
 class ErrorDetail(BaseModel):

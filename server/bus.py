@@ -21,7 +21,7 @@ from pathlib import Path
 
 import zenoh
 
-from server.protocol import DEFAULT_PORT, DEFAULT_PREFIX, Keys, dumps, error_reply, loads
+from seiko_teleop.server.protocol import DEFAULT_PORT, DEFAULT_PREFIX, Keys, dumps, error_reply, loads
 
 DEFAULT_ENDPOINT = f"tcp/127.0.0.1:{DEFAULT_PORT}"
 _LOG_INIT = False
@@ -238,7 +238,7 @@ def serve_queries(session: zenoh.Session, key: str, handler, name: str = "") -> 
     is sent as the JSON reply (``bytes`` as they are, ``application/octet-stream``). An exception in
     the handler becomes an error reply of kind
     ``unavailable`` ("internal error: …"); the thread ends when the session closes."""
-    from server.protocol import error_reply
+    from seiko_teleop.server.protocol import error_reply
 
     queryable = session.declare_queryable(key, zenoh.handlers.FifoChannel(64))
 

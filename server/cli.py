@@ -66,9 +66,9 @@ def _add_scenario(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_scenario_run(args) -> int:
-    from server.pipeline import ControllerNotAvailable
-    from server.runner import ScenarioRunner
-    from server.scenario import load_scenario
+    from seiko_teleop.server.pipeline import ControllerNotAvailable
+    from seiko_teleop.server.runner import ScenarioRunner
+    from seiko_teleop.server.scenario import load_scenario
 
     if args.duration is not None and not (args.duration > 0 and args.duration < float("inf")):
         raise UsageError(f"--duration: must be a finite number > 0 s, got {args.duration}")
@@ -76,9 +76,9 @@ def cmd_scenario_run(args) -> int:
     if args.controller is not None:   # replaces the file's mode and its controller events' modes
         scenario = scenario.with_controller(args.controller)
     if args.plant is not None:        # the preset; the file's other model_error keys stay
-        from controller import load_robot
-        from sim import ModelError
-        from sim.plant import plant_presets
+        from seiko_teleop.controller import load_robot
+        from seiko_teleop.sim import ModelError
+        from seiko_teleop.sim.plant import plant_presets
         presets, _ = plant_presets(load_robot(scenario.robot))
         if args.plant not in presets:
             raise UsageError(f"--plant: unknown preset {args.plant!r}; known: {', '.join(presets)}")
@@ -138,7 +138,7 @@ def summary(m: dict) -> str:
 
 
 def cmd_scenario_list(args) -> int:
-    from server.scenario import list_scenarios
+    from seiko_teleop.server.scenario import list_scenarios
 
     items = list_scenarios()
     width = max((len(s.name) for s in items), default=0)
@@ -148,7 +148,7 @@ def cmd_scenario_list(args) -> int:
 
 
 def cmd_scenario_validate(args) -> int:
-    from server.scenario import load_scenario
+    from seiko_teleop.server.scenario import load_scenario
 
     scn = load_scenario(args.scenario)
     print(f"{scn.source}: ok ({scn.name}, {scn.duration} s, {len(scn.events)} events, controller {scn.controller})")
@@ -161,8 +161,8 @@ LIVE_MODES = ("seiko", "admittance", "open_loop")
 
 def _live(name: str):
     def run(args) -> int:
-        from server import live
-        from server.bus import BusUnavailable
+        from seiko_teleop.server import live
+        from seiko_teleop.server.bus import BusUnavailable
         try:
             return getattr(live, f"cmd_{name}")(args)
         except BusUnavailable as exc:
@@ -188,8 +188,8 @@ def add_token_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _add_live(sub: argparse._SubParsersAction) -> None:
-    from server.bus import add_bus_arguments
-    from server.protocol import DEFAULT_PORT, DEFAULT_PREFIX, RERUN_GRPC_PORT, RERUN_WEB_PORT
+    from seiko_teleop.server.bus import add_bus_arguments
+    from seiko_teleop.server.protocol import DEFAULT_PORT, DEFAULT_PREFIX, RERUN_GRPC_PORT, RERUN_WEB_PORT
 
     rec_dir = Path("out/recordings")
     run = sub.add_parser("run", help="the live service on this machine: robot, control, recorder, API, web UI")
@@ -289,7 +289,7 @@ def _add_grid(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_grid(args) -> int:
-    from server.grid.spec import load_grid
+    from seiko_teleop.server.grid.spec import load_grid
 
     if args.grid == "report":
         return _grid_report(args)
@@ -319,24 +319,24 @@ def cmd_grid(args) -> int:
     except KeyError as exc:
         raise UsageError(f"--modes: {exc.args[0]}") from None
     if args.estimate:
-        from server.grid.engine import estimate_seconds, measured_rtf, plan
-        from server.grid.results import read_results
+        from seiko_teleop.server.grid.engine import estimate_seconds, measured_rtf, plan
+        from seiko_teleop.server.grid.results import read_results
         todo, skipped, cost = plan(grid, results, args.fresh)
         n = args.workers or os.cpu_count() or 1
         est = estimate_seconds(todo, cost, {} if args.fresh else measured_rtf(read_results(results)), n)
         print(f"grid {grid.name}: {len(todo) + skipped} runs, {skipped} in {results}, {len(todo)} to run, "
               f"{sum(cost.values()):.0f} s simulated at most; estimated {est / 3600:.2f} h on {n} worker(s)")
         return EXIT_OK
-    from server.grid.engine import run_grid
+    from seiko_teleop.server.grid.engine import run_grid
     summary = run_grid(grid, results, scheduler=args.scheduler, workers=args.workers, fresh=args.fresh,
                        quiet=args.quiet)
     return EXIT_OK if summary.errors == 0 else EXIT_FAILURE
 
 
 def _grid_report(args) -> int:
-    from server.grid.report import update_docs, write_report
-    from server.grid.results import read_results
-    from server.grid.spec import load_grid
+    from seiko_teleop.server.grid.report import update_docs, write_report
+    from seiko_teleop.server.grid.results import read_results
+    from seiko_teleop.server.grid.spec import load_grid
 
     if args.results_arg is None:
         raise UsageError("grid report: give the results file (seiko grid report RESULTS)")
@@ -371,7 +371,7 @@ def main(argv: list[str] | None = None) -> int:
         args = parser.parse_args(argv)
     except SystemExit as exc:           # argparse: 2 on a usage error, 0 on --help
         return int(exc.code or 0)
-    from server.scenario import ScenarioError
+    from seiko_teleop.server.scenario import ScenarioError
 
     try:
         return args.func(args)
@@ -389,6 +389,6 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":            # python -m server.cli: run the module's twin so errors match
-    from server.cli import main as _main
+    from seiko_teleop.server.cli import main as _main
 
     sys.exit(_main())

@@ -14,7 +14,7 @@ from __future__ import annotations
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
-from server.messages import (
+from seiko_teleop.server.messages import (
     ControlInfo,
     EffectorInfo,
     FramePlacement,
@@ -24,8 +24,8 @@ from server.messages import (
     WorldMessage,
     WorldShape,
 )
-from server.protocol import PROTOCOL, error_reply
-from server.rotations import matrix_to_xyzw
+from seiko_teleop.server.protocol import PROTOCOL, error_reply
+from seiko_teleop.server.rotations import matrix_to_xyzw
 
 
 def effector_infos(robot) -> list[EffectorInfo]:
@@ -35,7 +35,7 @@ def effector_infos(robot) -> list[EffectorInfo]:
 
 def mesh_files(robot) -> dict[str, Path]:
     """Mesh URI (as the URDF writes it) → file, for every ``<visual>`` mesh of the robot's URDF."""
-    from sim.urdf import resolve_uri
+    from seiko_teleop.sim.urdf import resolve_uri
 
     root = ET.parse(robot.urdf_path).getroot()
     uris = {m.get("filename") for v in root.iter("visual") for m in v.iter("mesh")} - {None}
@@ -82,7 +82,7 @@ def mesh_reply(files: dict[str, Path], request) -> bytes | dict:
 def world_shapes(objects) -> list[WorldShape]:
     """Each world object (``sim.spec.Wall`` / ``Box`` or its dict) as the box the simulator builds
     for it (:func:`sim.world.object_box`): full edge lengths, centre and orientation in the world."""
-    from sim.world import object_box, parse_world
+    from seiko_teleop.sim.world import object_box, parse_world
 
     out = []
     for obj in parse_world(objects):
@@ -102,8 +102,8 @@ def world_message(objects) -> dict:
 def control_info(robot) -> dict:
     """The ``P/control/info`` JSON: the live modes, the shipped scenarios ``reset`` accepts and the
     ``move`` speed bounds of this robot's config."""
-    from server.nodes.commands import LIVE_MODES
-    from server.scenario import list_scenarios
+    from seiko_teleop.server.nodes.commands import LIVE_MODES
+    from seiko_teleop.server.scenario import list_scenarios
 
     vmax = robot.commands.max_velocity
     return ControlInfo(protocol=PROTOCOL, robot=robot.name, modes=list(LIVE_MODES),

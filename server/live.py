@@ -20,9 +20,10 @@ import threading
 import time
 from pathlib import Path
 
-from server.access import loopback
+from seiko_teleop.server import SEIKO_CLI
+from seiko_teleop.server.access import loopback
 
-WEB_HOOK = "web.app"             # the browser UI: ``web.app.main(argv) -> int``
+WEB_HOOK = "seiko_teleop.web.app"   # the browser UI: ``main(argv) -> int``
 RESTART_DELAY_S, MAX_RESTARTS = 1.0, 20
 RECORDER_STOP_S = 5.0     # s given to the recorder to finish its recording before the other nodes stop
 
@@ -131,13 +132,13 @@ def choose_realtime(requested: str, cores: int | None = None) -> tuple[str, str]
 def _scenario(name, robot=None):
     if name is None:
         return None
-    from server.scenario import load_scenario
+    from seiko_teleop.server.scenario import load_scenario
     return load_scenario(name, robot=robot)
 
 
 def robot_name(args) -> str:
     """The robot of a node or of ``seiko run``: ``--robot``, else the ``--scenario``'s, else the default."""
-    from controller.robots import DEFAULT_ROBOT
+    from seiko_teleop.controller.robots import DEFAULT_ROBOT
     if getattr(args, "robot", None):
         return args.robot
     scenario = _scenario(getattr(args, "scenario", None))
@@ -146,7 +147,7 @@ def robot_name(args) -> str:
 
 # --- one node per process ------------------------------------------------------------------------
 def cmd_bus(args) -> int:
-    from server.bus import Bus
+    from seiko_teleop.server.bus import Bus
     priority = realtime_process(args.realtime)     # the hub routes the 500 Hz streams
     stop = stop_on_signals()
     endpoint = f"tcp/{args.host}:{args.port}"
@@ -160,8 +161,8 @@ def cmd_bus(args) -> int:
 def _loop_node(name: str, args):
     """The start of the 500 Hz nodes (robot, control): real-time scheduling, the stop event, the
     robot, the scenario (None without ``--scenario``) and the bus."""
-    from controller import load_robot
-    from server.bus import bus_from_args
+    from seiko_teleop.controller import load_robot
+    from seiko_teleop.server.bus import bus_from_args
     priority = realtime_process(args.realtime)
     stop = stop_on_signals()
     robot_config = robot_name(args)
@@ -170,7 +171,7 @@ def _loop_node(name: str, args):
 
 
 def cmd_robot(args) -> int:
-    from server.nodes.robot import RobotNode
+    from seiko_teleop.server.nodes.robot import RobotNode
     priority, stop, robot, scenario, bus = _loop_node("robot", args)
     node = RobotNode(bus, robot, scenario, command_wait=args.command_wait * 1e-3)
     node.expert = not args.no_expert
@@ -188,7 +189,7 @@ def cmd_robot(args) -> int:
 
 
 def cmd_control(args) -> int:
-    from server.nodes.control import ControlNode
+    from seiko_teleop.server.nodes.control import ControlNode
     priority, stop, robot, scenario, bus = _loop_node("control", args)
     node = ControlNode(bus, robot, mode=args.controller, scenario=scenario)
     node.expert = not args.no_expert
@@ -204,11 +205,11 @@ def cmd_control(args) -> int:
 
 
 def cmd_recorder(args) -> int:
-    from controller import load_robot
-    from server.bus import bus_from_args
-    from server.cli import UsageError
-    from server.nodes.recorder import RecorderNode, warm_up
-    from server.recording import Serve
+    from seiko_teleop.controller import load_robot
+    from seiko_teleop.server.bus import bus_from_args
+    from seiko_teleop.server.cli import UsageError
+    from seiko_teleop.server.nodes.recorder import RecorderNode, warm_up
+    from seiko_teleop.server.recording import Serve
     stop = stop_on_signals()
     robot = load_robot(robot_name(args))
     warm = warm_up(robot, not args.no_meshes)
@@ -238,8 +239,8 @@ def cmd_recorder(args) -> int:
 def api_token(args) -> str | None:
     """The token of ``--api-token-file`` or ``SEIKO_API_TOKEN`` (server/access.py); ``--api-token``
     on the command line is refused."""
-    from server.access import ARGV_REFUSAL, TokenError, read_token
-    from server.cli import UsageError
+    from seiko_teleop.server.access import ARGV_REFUSAL, TokenError, read_token
+    from seiko_teleop.server.cli import UsageError
     if getattr(args, "api_token", None) is not None:
         raise UsageError(ARGV_REFUSAL)
     try:
@@ -249,17 +250,17 @@ def api_token(args) -> str | None:
 
 
 def cmd_api(args) -> int:
-    from server.cli import UsageError
+    from seiko_teleop.server.cli import UsageError
     token = api_token(args)
     if not loopback(args.host) and not token:
         raise UsageError(f"--host {args.host} is not a loopback address: the API would be open to the network; "
                          f"give --api-token-file FILE or set SEIKO_API_TOKEN")
     import uvicorn
 
-    from server.access import ExactHeaderProtocol
-    from server.api import Bridge, create_app
-    from server.bus import bus_from_args
-    from server.scenario import RobotInfo
+    from seiko_teleop.server.access import ExactHeaderProtocol
+    from seiko_teleop.server.api import Bridge, create_app
+    from seiko_teleop.server.bus import bus_from_args
+    from seiko_teleop.server.scenario import RobotInfo
     bus = bus_from_args("api", args)
     app = create_app(Bridge(bus), robot=RobotInfo.from_config(robot_name(args)), token=token,
                      recordings_dir=args.recordings_dir)
@@ -293,10 +294,10 @@ def web_argv(args) -> list[str]:
 
 
 def cmd_web(args) -> int:
-    from server.cli import EXIT_USAGE
+    from seiko_teleop.server.cli import EXIT_USAGE
     if getattr(args, "api_token", None) is not None:
-        from server.access import ARGV_REFUSAL
-        from server.cli import UsageError
+        from seiko_teleop.server.access import ARGV_REFUSAL
+        from seiko_teleop.server.cli import UsageError
         raise UsageError(ARGV_REFUSAL)
     if not web_available():
         say("web", f"the browser UI is not installed ({WEB_HOOK} is not importable)")
@@ -331,7 +332,7 @@ class Child:
         self.down_since: float | None = None
 
     def start(self) -> None:
-        self.proc = subprocess.Popen([sys.executable, "-m", "server.cli", *self.argv], start_new_session=True,
+        self.proc = subprocess.Popen([*SEIKO_CLI, *self.argv], start_new_session=True,
                                      preexec_fn=child_setup)   # noqa: PLW1509 - only prctl, async-signal-safe
         self.down_since = None
 
@@ -357,8 +358,8 @@ def children(args, endpoint: str, token_file=None) -> list[Child]:
 
 
 def cmd_run(args) -> int:
-    from server.access import TOKEN_ENV, remove_token_file, write_token_file
-    from server.cli import UsageError
+    from seiko_teleop.server.access import TOKEN_ENV, remove_token_file, write_token_file
+    from seiko_teleop.server.cli import UsageError
     token = api_token(args)
     if not loopback(args.host) and not token:
         raise UsageError(f"--host {args.host} is not a loopback address: give --api-token-file FILE or set "
@@ -374,7 +375,7 @@ def cmd_run(args) -> int:
 
 
 def _supervise(args, token_file) -> int:
-    from server.bus import Bus
+    from seiko_teleop.server.bus import Bus
     stop = stop_on_signals()
     endpoint = f"tcp/127.0.0.1:{args.bus_port}"
     args.realtime, reason = choose_realtime(args.realtime)
@@ -402,7 +403,7 @@ def _supervise(args, token_file) -> int:
     else:
         print(f"  web     not installed ({WEB_HOOK} not importable)", flush=True)
     if args.rerun_serve:
-        from server.protocol import rerun_urls
+        from seiko_teleop.server.protocol import rerun_urls
         print(f"  rerun   {rerun_urls(args.rerun_grpc_port, args.rerun_web_port)[1]}", flush=True)
     print(f"  nodes   {', '.join(f'{c.name} (pid {c.proc.pid})' for c in kids)}; Ctrl-C stops all", flush=True)
     try:

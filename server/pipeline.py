@@ -20,8 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from controller import CommandError, Retargeter, Robot, StepReport
-from controller.pipeline import MODES, ControlPipeline
+from seiko_teleop.controller import CommandError, Retargeter, Robot, StepReport
+from seiko_teleop.controller.pipeline import MODES, ControlPipeline
 
 
 class ControllerNotAvailable(ValueError):
@@ -111,7 +111,7 @@ class SimPlant:
     physics = True
 
     def __init__(self, robot: Robot, scenario):
-        from sim import Simulation  # MuJoCo is needed only with physics
+        from seiko_teleop.sim import Simulation  # MuJoCo is needed only with physics
         self.sim = Simulation(robot, scenario.world, scenario.model_error)
         self.measurement = None
 

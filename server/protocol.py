@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from server.messages import (  # noqa: F401 - the typed messages are part of the protocol's surface
+from seiko_teleop.server.messages import (  # noqa: F401 - the typed messages are part of the protocol's surface
     MESSAGES,
     ContactMessage,
     ControlEvent,

@@ -40,10 +40,10 @@ import pinocchio as pin
 import rerun as rr
 import rerun.blueprint as rrb
 
-from controller.contacts import center_of_pressure
-from server.messages import DesiredState, vector
-from server.protocol import RERUN_GRPC_PORT, RERUN_WEB_PORT, rerun_urls
-from server.rotations import matrices_to_xyzw, matrix_to_xyzw, rpy_to_matrix
+from seiko_teleop.controller.contacts import center_of_pressure
+from seiko_teleop.server.messages import DesiredState, vector
+from seiko_teleop.server.protocol import RERUN_GRPC_PORT, RERUN_WEB_PORT, rerun_urls
+from seiko_teleop.server.rotations import matrices_to_xyzw, matrix_to_xyzw, rpy_to_matrix
 
 ARROW_SCALE = 1e-3          # m per N for the contact-force arrows in the 3D view
 APPLICATION_ID = "seiko_teleop"
@@ -349,7 +349,7 @@ class Recorder:
     def _log_world_object(self, i: int, obj) -> None:
         """The object's box as the simulator builds it (``sim.world.wall_frame`` for walls)."""
         if obj.type == "wall":
-            from sim.world import wall_frame  # the same geometry as the physics
+            from seiko_teleop.sim.world import wall_frame  # the same geometry as the physics
 
             R, centre = wall_frame(obj)
             half = [obj.size[0] / 2, obj.size[1] / 2, obj.thickness / 2]

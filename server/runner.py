@@ -18,15 +18,15 @@ from pathlib import Path
 
 import numpy as np
 
-from controller import CommandError, Robot, load_robot
-from controller.dense_qp import SLOW_SOLVE_ITERATIONS
-from controller.errors import SensorError
-from controller.estimation import WrenchEstimator, check_measurements
-from controller.robot import place_on_floor
-from server.nodes.state import desired_state
-from server.pipeline import KinematicPlant, SimPlant
-from server.scenario import RobotInfo, Scenario, ScenarioError, check_scenario, load_scenario
-from server.session import ControlSession
+from seiko_teleop.controller import CommandError, Robot, load_robot
+from seiko_teleop.controller.dense_qp import SLOW_SOLVE_ITERATIONS
+from seiko_teleop.controller.errors import SensorError
+from seiko_teleop.controller.estimation import WrenchEstimator, check_measurements
+from seiko_teleop.controller.robot import place_on_floor
+from seiko_teleop.server.nodes.state import desired_state
+from seiko_teleop.server.pipeline import KinematicPlant, SimPlant
+from seiko_teleop.server.scenario import RobotInfo, Scenario, ScenarioError, check_scenario, load_scenario
+from seiko_teleop.server.session import ControlSession
 
 
 class ScenarioRunner:
@@ -115,7 +115,7 @@ class ScenarioRunner:
         self.base_height = np.zeros(n)           # m, true base height (physics) or desired
         self._note_static()
         if self.record_path is not None:
-            from server.recording import Recorder  # Rerun is only needed when recording
+            from seiko_teleop.server.recording import Recorder  # Rerun is only needed when recording
             self.recorder = Recorder(self.record_path, self.robot, scenario_yaml=self.scenario.to_yaml(),
                                      world=self.scenario.world, meshes=self.meshes,
                                      recording_name=self.scenario.name, measured=self.physics)

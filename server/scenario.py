@@ -30,12 +30,12 @@ from pydantic import (
     model_validator,
 )
 
-import scenarios as _shipped
-from controller.pipeline import MODES
-from controller.robot_config import shipped
-from controller.robots import DEFAULT_ROBOT
-from server.scenario_checks import EffectorInfo, RobotInfo, ScenarioError, check_scenario
-from sim.spec import Disturbance, ModelError, WorldObject
+import seiko_teleop.scenarios as _shipped
+from seiko_teleop.controller.pipeline import MODES
+from seiko_teleop.controller.robot_config import shipped
+from seiko_teleop.controller.robots import DEFAULT_ROBOT
+from seiko_teleop.server.scenario_checks import EffectorInfo, RobotInfo, ScenarioError, check_scenario
+from seiko_teleop.sim.spec import Disturbance, ModelError, WorldObject
 
 __all__ = ["ACTIONS", "CONTROLLERS", "Contact", "ControllerGains", "ControllerSwitch", "EffectorInfo", "Event",
            "Initial", "Move", "Push", "RobotInfo", "Scenario", "ScenarioError", "ScenarioInfo", "Velocity",

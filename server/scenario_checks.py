@@ -13,13 +13,13 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from controller.robot import RobotConfigError, load_robot
-from controller.robot_config import read_config, shipped
-from server.command_bounds import CommandBounds, check_bounds
-from server.messages import EffectorInfo
+from seiko_teleop.controller.robot import RobotConfigError, load_robot
+from seiko_teleop.controller.robot_config import read_config, shipped
+from seiko_teleop.server.command_bounds import CommandBounds, check_bounds
+from seiko_teleop.server.messages import EffectorInfo
 
 if TYPE_CHECKING:
-    from server.scenario import Scenario
+    from seiko_teleop.server.scenario import Scenario
 
 
 class ScenarioError(ValueError):

@@ -22,9 +22,9 @@ from collections.abc import Callable
 
 import numpy as np
 
-from controller.errors import CommandError
-from server.pipeline import CommandDispatcher, KinematicPlant, Pipeline, TickOutput, describe
-from server.scenario import Event, RobotInfo, Scenario
+from seiko_teleop.controller.errors import CommandError
+from seiko_teleop.server.pipeline import CommandDispatcher, KinematicPlant, Pipeline, TickOutput, describe
+from seiko_teleop.server.scenario import Event, RobotInfo, Scenario
 
 MAX_LISTED = 20       # solver failures listed individually (the count is always complete)
 MAX_LOGGED = 100_000  # live commands kept per epoch for its scenario (later ones are counted, not kept)
@@ -130,7 +130,7 @@ class ControlSession:
         checked once against the robot and the contacts now, then applied at ``t`` (s).
 
         Raises :class:`~server.nodes.commands.CommandRejected` (the state is then unchanged)."""
-        from server.nodes.commands import CommandRejected, check_rules, command_action
+        from seiko_teleop.server.nodes.commands import CommandRejected, check_rules, command_action
 
         check_rules(cmd, self.info, self.enabled_contacts())
         try:
@@ -156,7 +156,7 @@ class ControlSession:
 
         Kept as the event's compact JSON (defaults left out; it validates back to an equal event),
         not as the pydantic objects, which hold the parsed command: see :data:`MAX_LOGGED`."""
-        from server.nodes.commands import as_event
+        from seiko_teleop.server.nodes.commands import as_event
 
         event = as_event(cmd)
         if cmd.type == "velocity":      # a live twist's default life is the command's, not the event model's

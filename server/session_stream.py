@@ -15,10 +15,10 @@ from __future__ import annotations
 
 import json
 
-from server.messages import SessionMessage
-from server.protocol import PROTOCOL, dumps
-from server.scenario import RobotInfo, Scenario, parse_scenario, parse_yaml
-from server.session import MAX_LOGGED, logged_event
+from seiko_teleop.server.messages import SessionMessage
+from seiko_teleop.server.protocol import PROTOCOL, dumps
+from seiko_teleop.server.scenario import RobotInfo, Scenario, parse_scenario, parse_yaml
+from seiko_teleop.server.session import MAX_LOGGED, logged_event
 
 PAGE = 1000            # messages per P/control/session/log answer (≈ 0.2 MB at most)
 
@@ -99,7 +99,7 @@ class SessionLog:
         scenario's events first at equal times, commands in seq order), ``duration`` s long. The
         description says which messages are missing. Raises :class:`server.scenario.ScenarioError`
         (also when the start message is missing: nothing to start from)."""
-        from server.scenario import ScenarioError
+        from seiko_teleop.server.scenario import ScenarioError
 
         if self.start is None:
             raise ScenarioError([("session", f"the start message of session {self.session} was not received "

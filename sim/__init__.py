@@ -4,12 +4,12 @@ Public API: :class:`Simulation` (commands in, sensor readings out), :func:`build
 MjModel for inspection), the scenario input types of :mod:`sim.spec`, and the output dataclasses.
 """
 
-from sim.model import SimEffector, SimModel, build_model
-from sim.options import SimOptions
-from sim.sensors import GroundTruth, SensorReadings
-from sim.simulation import Simulation
-from sim.spec import Box, Disturbance, ModelError, Payload, Wall, WorldObject
-from sim.world import parse_world
+from seiko_teleop.sim.model import SimEffector, SimModel, build_model
+from seiko_teleop.sim.options import SimOptions
+from seiko_teleop.sim.sensors import GroundTruth, SensorReadings
+from seiko_teleop.sim.simulation import Simulation
+from seiko_teleop.sim.spec import Box, Disturbance, ModelError, Payload, Wall, WorldObject
+from seiko_teleop.sim.world import parse_world
 
 __all__ = [
     "Box", "Disturbance", "SimEffector", "GroundTruth", "ModelError", "Payload", "SensorReadings",

@@ -31,11 +31,11 @@ import mujoco
 import numpy as np
 import pinocchio as pin
 
-from sim.options import SimOptions
-from sim.plant import joint_table, link_table, resolve_model_error
-from sim.spec import ModelError
-from sim.urdf import find_srdf, kinematic_urdf_text, link_geometry, rotor_armature
-from sim.world import BODY_BIT, CONTACT_BIT, add_environment, mat_to_mjquat
+from seiko_teleop.sim.options import SimOptions
+from seiko_teleop.sim.plant import joint_table, link_table, resolve_model_error
+from seiko_teleop.sim.spec import ModelError
+from seiko_teleop.sim.urdf import find_srdf, kinematic_urdf_text, link_geometry, rotor_armature
+from seiko_teleop.sim.world import BODY_BIT, CONTACT_BIT, add_environment, mat_to_mjquat
 
 GEOM = mujoco.mjtGeom
 SENS = mujoco.mjtSensor

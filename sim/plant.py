@@ -23,7 +23,7 @@ from collections.abc import Iterable
 import numpy as np
 from pydantic import ValidationError
 
-from sim.spec import ModelError, Noise, SensorNoise
+from seiko_teleop.sim.spec import ModelError, Noise, SensorNoise
 
 IDEAL = "ideal"
 PLANT_KEYS = ("default", "presets")
@@ -179,7 +179,7 @@ class SensorErrorModel:
 
     def apply(self, exact):
         """The reading the robot's sensors give for the exact one (a new :class:`SensorReadings`)."""
-        from sim.sensors import SensorReadings
+        from seiko_teleop.sim.sensors import SensorReadings
 
         x = self._flat(exact)
         if self._state is None:

@@ -25,8 +25,8 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from server.rotations import wxyz_to_xyzw  # the MuJoCo border's reordering (NumPy only)
-from sim.model import SimModel
+from seiko_teleop.server.rotations import wxyz_to_xyzw  # the MuJoCo border's reordering (NumPy only)
+from seiko_teleop.sim.model import SimModel
 
 
 @dataclass

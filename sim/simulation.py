@@ -21,12 +21,12 @@ from collections.abc import Iterable
 import mujoco
 import numpy as np
 
-from server.rotations import wxyz_to_xyzw, xyzw_to_wxyz
-from sim.model import SimModel, build_model
-from sim.options import SimOptions
-from sim.plant import SensorErrorModel, dead_band, joint_table, resolve_model_error
-from sim.sensors import GroundTruth, SensorReader, SensorReadings, as_slice
-from sim.spec import Disturbance, ModelError
+from seiko_teleop.server.rotations import wxyz_to_xyzw, xyzw_to_wxyz
+from seiko_teleop.sim.model import SimModel, build_model
+from seiko_teleop.sim.options import SimOptions
+from seiko_teleop.sim.plant import SensorErrorModel, dead_band, joint_table, resolve_model_error
+from seiko_teleop.sim.sensors import GroundTruth, SensorReader, SensorReadings, as_slice
+from seiko_teleop.sim.spec import Disturbance, ModelError
 
 
 class Simulation:

@@ -15,8 +15,8 @@ import numpy as np
 import pinocchio as pin
 from pydantic import TypeAdapter
 
-from sim.options import SimOptions
-from sim.spec import Box, Wall, WorldObject
+from seiko_teleop.sim.options import SimOptions
+from seiko_teleop.sim.spec import Box, Wall, WorldObject
 
 CONTACT_BIT = 1   # robot geoms that touch the environment (soles, hand spheres)
 BODY_BIT = 2      # robot link geoms (collide with the floor only: fall detection)

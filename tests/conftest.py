@@ -18,8 +18,8 @@ from pathlib import Path
 
 import pytest
 
-from controller import load_robot
-from server.nodes.harness import LocalStack, free_port
+from seiko_teleop.controller import load_robot
+from seiko_teleop.server.nodes.harness import LocalStack, free_port
 
 FEET = ("left_foot", "right_foot")
 #: the one rerun a test of real processes, sockets or the browser gets (pytest-rerunfailures; on the

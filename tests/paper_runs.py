@@ -17,10 +17,10 @@ import functools
 
 import numpy as np
 
-from controller import load_robot
-from controller.robots import DEFAULT_ROBOT
-from server.runner import ScenarioRunner
-from server.scenario import load_scenario
+from seiko_teleop.controller import load_robot
+from seiko_teleop.controller.robots import DEFAULT_ROBOT
+from seiko_teleop.server.runner import ScenarioRunner
+from seiko_teleop.server.scenario import load_scenario
 
 
 def robot(name: str = DEFAULT_ROBOT):

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import schemathesis
 
-from server.api_schema import ROBOT_RULES
+from seiko_teleop.server.api_schema import ROBOT_RULES
 
 
 def _error(response) -> dict:

@@ -26,7 +26,8 @@ from pathlib import Path
 import pytest
 from conftest import RERUN_ONCE
 
-from server.nodes.harness import LocalStack, free_port
+from seiko_teleop.server import SEIKO_CLI
+from seiko_teleop.server.nodes.harness import LocalStack, free_port
 
 pytestmark = pytest.mark.timeout(300)
 TOKEN = "tok-" + uuid.uuid4().hex           # a fresh token per run
@@ -194,7 +195,7 @@ def test_auth_and_size_are_checked_before_the_body(api):
 
 
 def test_the_token_never_comes_from_argv(api, tmp_path):
-    out = subprocess.run([sys.executable, "-m", "server.cli", "api", "--api-token", TOKEN, "--connect",
+    out = subprocess.run([*SEIKO_CLI, "api", "--api-token", TOKEN, "--connect",
                           api.endpoint, "--prefix", api.prefix], capture_output=True, text=True, timeout=60)
     assert out.returncode == 2 and "ps" in out.stderr and "--api-token-file" in out.stderr, out.stderr
     token_file = tmp_path / "token"
@@ -261,7 +262,7 @@ def from_namespace(ns: str, host: str, port: int, paths: list[tuple[str, str]], 
 
 def test_off_loopback_every_door_is_shut_without_the_token(api, netns):
     ns, host_ip = netns
-    out = subprocess.run([sys.executable, "-m", "server.cli", "api", "--host", host_ip, "--connect", api.endpoint,
+    out = subprocess.run([*SEIKO_CLI, "api", "--host", host_ip, "--connect", api.endpoint,
                           "--prefix", api.prefix], capture_output=True, text=True, timeout=60,
                          env={**api.env, "SEIKO_API_TOKEN": ""})
     assert out.returncode == 2 and "not a loopback address" in out.stderr
@@ -340,7 +341,7 @@ def gated(api, netns, tmp_path_factory):
     token_file = tmp / "token"
     token_file.write_text(TOKEN + "\n")
     ports = {k: free_port() for k in ("api", "web", "bus")}
-    run = subprocess.Popen([sys.executable, "-m", "server.cli", "run", "--host", host_ip, "--api-token-file",
+    run = subprocess.Popen([*SEIKO_CLI, "run", "--host", host_ip, "--api-token-file",
                             str(token_file), "--api-port", str(ports["api"]), "--web-port", str(ports["web"]),
                             "--bus-port", str(ports["bus"]), "--prefix", f"access_{uuid.uuid4().hex[:6]}",
                             "--recordings-dir", str(tmp / "rec"), "--no-restart", "--realtime", "off"],
@@ -380,7 +381,7 @@ def test_off_loopback_the_web_ui_needs_a_login_and_seiko_run_puts_it_behind_one(
     """Issue 15 item 1, the UI's door: before, viser was served to the network with no authentication
     (then, refused off loopback). Now ``seiko web`` off loopback needs the token, and ``seiko run
     --host X`` serves the UI on X behind a login (web/gate.py), viser itself on 127.0.0.1 only."""
-    web = subprocess.run([sys.executable, "-m", "server.cli", "web", "--host", gated.host, "--port", str(free_port()),
+    web = subprocess.run([*SEIKO_CLI, "web", "--host", gated.host, "--port", str(free_port()),
                           "--connect", api.endpoint, "--prefix", api.prefix], capture_output=True, text=True,
                          timeout=120, env={**api.env, "SEIKO_API_TOKEN": ""})
     assert web.returncode == 2 and "not a loopback address" in web.stderr, web.stderr

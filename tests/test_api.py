@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 import time
 import urllib.parse
 from http.client import HTTPConnection, HTTPException
@@ -22,7 +21,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from test_live import Collector, assert_standing
 
-from server.nodes.harness import Deadline, LocalStack, free_port
+from seiko_teleop.server import SEIKO_CLI
+from seiko_teleop.server.nodes.harness import Deadline, LocalStack, free_port
 
 pytestmark = [pytest.mark.timeout(420), pytest.mark.live, RERUN_ONCE]
 
@@ -76,7 +76,7 @@ def stack(shared_stack):
     token_file.write_text("s3cret\n")
     token_file.chmod(0o600)
     st.start("api", "--port", str(st.token_port), "--api-token-file", str(token_file), name="token_api")
-    st.open_api = subprocess.Popen([sys.executable, "-m", "server.cli", "api", "--host", "0.0.0.0", "--connect",
+    st.open_api = subprocess.Popen([*SEIKO_CLI, "api", "--host", "0.0.0.0", "--connect",
                                     st.endpoint, "--prefix", st.prefix], stdout=subprocess.PIPE,
                                    stderr=subprocess.PIPE, text=True, env={**st.env, "SEIKO_API_TOKEN": ""})
     yield st

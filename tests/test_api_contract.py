@@ -23,7 +23,7 @@ from pathlib import Path
 
 import pytest
 
-from server.nodes.harness import LocalStack, free_port
+from seiko_teleop.server.nodes.harness import LocalStack, free_port
 
 pytestmark = pytest.mark.timeout(400)
 # A fixed number of cases per operation, not a time budget: ``--max-time`` repeats fuzzing until the

@@ -11,9 +11,17 @@ import pytest
 import zenoh
 from conftest import RERUN_ONCE
 
-from server.bus import DEFAULT_ENDPOINT, Bus, BusUnavailable, Latest, make_config, query_json, serve_queries
-from server.nodes.harness import STRETCH, Deadline, free_port
-from server.protocol import ok_reply
+from seiko_teleop.server.bus import (
+    DEFAULT_ENDPOINT,
+    Bus,
+    BusUnavailable,
+    Latest,
+    make_config,
+    query_json,
+    serve_queries,
+)
+from seiko_teleop.server.nodes.harness import STRETCH, Deadline, free_port
+from seiko_teleop.server.protocol import ok_reply
 
 pytestmark = [pytest.mark.timeout(60), pytest.mark.live, RERUN_ONCE]
 ROOT = Path(__file__).resolve().parents[1]

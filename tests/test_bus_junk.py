@@ -18,7 +18,7 @@ import urllib.request
 
 import pytest
 
-from server.nodes.harness import LocalStack, free_port
+from seiko_teleop.server.nodes.harness import LocalStack, free_port
 
 pytestmark = pytest.mark.timeout(240)
 

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 from conftest import SUBPROCESS_HANG_S
 
-from server.cli import main
+from seiko_teleop.server.cli import main
 
 SEIKO = shutil.which("seiko", path=str(Path(sys.executable).parent)) or shutil.which("seiko")
 METRIC_KEYS = {"scenario", "controller", "sim_time_s", "wall_time_s", "realtime_factor", "timing_ms", "contacts",
@@ -166,7 +166,7 @@ def test_validate_reports_bad_initial_values_and_angular_speeds(tmp_path, capsys
 def test_controller_option_replaces_the_files_controller_events(tmp_path, capsys, monkeypatch):
     """inconsistent_reference starts open loop and switches to seiko at 6 s; ``--controller admittance``
     keeps the open-loop start and switches to admittance instead: seiko never runs."""
-    from server.pipeline import Pipeline
+    from seiko_teleop.server.pipeline import Pipeline
 
     switched = []
     switch = Pipeline.switch

@@ -4,10 +4,10 @@ and the loop goes on with the robot standing."""
 import numpy as np
 import pytest
 
-from controller.errors import SolverError
-from server.recording import RecordingReader
-from server.runner import ScenarioRunner
-from server.scenario import parse_scenario
+from seiko_teleop.controller.errors import SolverError
+from seiko_teleop.server.recording import RecordingReader
+from seiko_teleop.server.runner import ScenarioRunner
+from seiko_teleop.server.scenario import parse_scenario
 
 FAIL_FROM, FAIL_TO = 500, 520     # ticks (1.0 s to 1.04 s)
 

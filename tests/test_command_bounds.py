@@ -19,12 +19,12 @@ import math
 import numpy as np
 import pytest
 
-from controller import Retargeter
-from controller.geometry import clamp_norm
-from server.command_bounds import CommandBounds
-from server.nodes.commands import CommandRejected, parse_command
-from server.runner import ScenarioRunner
-from server.scenario import ScenarioError, parse_scenario
+from seiko_teleop.controller import Retargeter
+from seiko_teleop.controller.geometry import clamp_norm
+from seiko_teleop.server.command_bounds import CommandBounds
+from seiko_teleop.server.nodes.commands import CommandRejected, parse_command
+from seiko_teleop.server.runner import ScenarioRunner
+from seiko_teleop.server.scenario import ScenarioError, parse_scenario
 
 BIG = 1e308
 
@@ -122,8 +122,8 @@ def test_a_scenario_file_refuses_the_same_values(robot, bounds, index):
 
 
 def test_the_robot_node_refuses_an_absurd_disturbance(robot, bounds):
-    from server.command_bounds import check_bounds
-    from sim.spec import Disturbance
+    from seiko_teleop.server.command_bounds import check_bounds
+    from seiko_teleop.sim.spec import Disturbance
     d = Disturbance(body="torso", force=(0.0, 0.0, BIG), duration=0.1)
     assert [f for f, _, _ in check_bounds("disturbance", d, bounds, {})] == ["disturbance.force"]
 

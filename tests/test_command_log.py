@@ -10,11 +10,11 @@ import tracemalloc
 
 import pytest
 
-import server.session as session_module
-from server.nodes.commands import parse_command
-from server.runner import initial_posture
-from server.scenario import Scenario
-from server.session import ControlSession
+import seiko_teleop.server.session as session_module
+from seiko_teleop.server.nodes.commands import parse_command
+from seiko_teleop.server.runner import initial_posture
+from seiko_teleop.server.scenario import Scenario
+from seiko_teleop.server.session import ControlSession
 
 BYTES_PER_COMMAND = 400      # B retained per logged move; the pydantic Events kept ≈ 1344 B
 
@@ -92,7 +92,7 @@ def test_logged_commands_come_back_equal(robot, obj):
 
 def _stream(s: ControlSession, epoch: int = 7, session: int = 11) -> list[bytes]:
     """The P/control/session messages the control node publishes for this session (server.session_stream)."""
-    from server.session_stream import command_message, start_message
+    from seiko_teleop.server.session_stream import command_message, start_message
     out = [start_message(epoch, session, 0.5, s.start_mode, s.scenario)]
     s.on_stamp = lambda seq, at, raw: out.append(command_message(epoch, session, seq, at, raw))
     return out
@@ -116,9 +116,9 @@ def test_the_stream_rebuilds_the_control_nodes_own_session_scenario(robot):
     node's own log's (ControlSession.as_scenario): same events, same times (both exact: one stamp)."""
     import json
 
-    from server.messages import SessionMessage
-    from server.scenario import RobotInfo
-    from server.session_stream import SessionLog
+    from seiko_teleop.server.messages import SessionMessage
+    from seiko_teleop.server.scenario import RobotInfo
+    from seiko_teleop.server.session_stream import SessionLog
     s = _session(robot)
     stream = _stream(s)
     _commands(robot, s)
@@ -141,9 +141,9 @@ def test_a_lost_message_is_a_reported_gap_and_the_rest_still_loads(robot):
     once a state announces its seq; a lost start message leaves no scenario."""
     import json
 
-    from server.messages import SessionMessage
-    from server.scenario import RobotInfo, ScenarioError, parse_yaml
-    from server.session_stream import SessionLog
+    from seiko_teleop.server.messages import SessionMessage
+    from seiko_teleop.server.scenario import RobotInfo, ScenarioError, parse_yaml
+    from seiko_teleop.server.session_stream import SessionLog
     s = _session(robot)
     stream = _stream(s)
     _commands(robot, s)

@@ -13,8 +13,8 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-import controller
-from controller.commands import Goal, PoseCommandFilter, bang_bang_step
+from seiko_teleop import controller
+from seiko_teleop.controller.commands import Goal, PoseCommandFilter, bang_bang_step
 
 V_LIN, V_ANG = 0.2, 1.0       # m/s, rad/s
 A_LIN, A_ANG = 2.0, 3.0       # m/s², rad/s²

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from controller.contacts import (
+from seiko_teleop.controller.contacts import (
     PLANE_ROWS,
     POINT_ROWS,
     center_of_pressure,

@@ -5,8 +5,8 @@ import numpy as np
 import proxsuite
 import pytest
 
-from controller import dense_qp
-from controller.dense_qp import SOLVED, DenseQP
+from seiko_teleop.controller import dense_qp
+from seiko_teleop.controller.dense_qp import SOLVED, DenseQP
 
 NX, N_EQ, N_IN = 12, 3, 8
 

@@ -12,8 +12,8 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from controller.equilibrium import EquilibriumModel, static_residual
-from controller.geometry import frame_from_normal
+from seiko_teleop.controller.equilibrium import EquilibriumModel, static_residual
+from seiko_teleop.controller.geometry import frame_from_normal
 
 LOCAL = pin.ReferenceFrame.LOCAL
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED

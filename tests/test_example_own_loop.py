@@ -38,7 +38,7 @@ def test_own_loop_script_runs_from_the_command_line():
 
 
 def test_set_target_puts_the_target_now_and_refuses_bad_poses(robot):
-    from controller import CommandError, Retargeter, place_on_floor
+    from seiko_teleop.controller import CommandError, Retargeter, place_on_floor
 
     rt = Retargeter(robot)
     feet = ["left_foot", "right_foot"]

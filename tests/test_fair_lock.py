@@ -7,7 +7,7 @@ import time
 
 import pytest
 
-from server.nodes.fair_lock import FairLock
+from seiko_teleop.server.nodes.fair_lock import FairLock
 
 # threads against wall-clock deadlines (5 s): in the live phase of `make test`, which has the CPU
 # when it asks (the CPU-bound phase runs at idle priority beside it: scripts/run_tests.sh)

@@ -9,9 +9,9 @@ averaged over the last 0.5 s) must match the prediction.
 import numpy as np
 import pytest
 
-from controller.seiko_controller import SeikoController
-from controller.teleop import Retargeter
-from sim import Simulation
+from seiko_teleop.controller.seiko_controller import SeikoController
+from seiko_teleop.controller.teleop import Retargeter
+from seiko_teleop.sim import Simulation
 
 DELTA = 0.004   # rad
 CASES = {       # command change directions (joint → sign)

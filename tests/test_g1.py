@@ -84,7 +84,7 @@ def test_g1_default_posture_has_level_soles_on_the_floor(g1):
 
 def test_g1_sim_servos_are_the_configured_springs(g1):
     """The simulator's position servos are the model's K and the configured damping (no hidden gain)."""
-    from sim import Simulation
+    from seiko_teleop.sim import Simulation
     sim = Simulation(g1)
     m, ids = sim.model, sim.sim_model.actuator_ids
     np.testing.assert_array_equal(m.actuator_gainprm[ids, 0], g1.stiffness)        # N·m/rad
@@ -97,7 +97,7 @@ def test_standing_is_statically_stable_on_the_servos(name):
     """The flexible equilibrium of the default double-support stance has a positive definite stiffness
     on the contact manifold (SeikoController.static_stiffness; tangent coordinates m, rad). Measured:
     Talos 298, G1 39.9 (its arms' 40); G1 at the published gains: 0.5 (waist pitch 40, nearly neutral)."""
-    from controller.pipeline import ControlPipeline
+    from seiko_teleop.controller.pipeline import ControlPipeline
     robot = paper_runs.robot(name)
     p = ControlPipeline(robot, "seiko")
     p.reset(robot.q_default, list(FEET))
@@ -114,7 +114,7 @@ def test_one_foot_static_stiffness_against_the_potential_energy(g1, gains):
     -70.0 and -66.7 here; FD -192 and -162 in joint coordinates)."""
     import dataclasses
 
-    from controller.pipeline import ControlPipeline
+    from seiko_teleop.controller.pipeline import ControlPipeline
     K = g1.stiffness if gains == "configured" else np.array(
         [float(PUBLISHED_STIFFNESS[group(j)]) for j in g1.joint_names])
     robot = dataclasses.replace(g1, stiffness=K)
@@ -251,7 +251,7 @@ def test_g1_foot_lift_closed_loop_lifts_holds_on_one_foot_and_puts_the_foot_back
     limit with its measured force on the desired one, G1 stands on the left foot while the right one
     is lifted 5 cm and held, then puts it back and reloads it. With the published gains it fell
     backward at 8.57 s (the one-foot flexible equilibrium had eigenvalues -72.7 and -26.7)."""
-    from server.runner import ScenarioRunner
+    from seiko_teleop.server.runner import ScenarioRunner
     stiffness = {}
 
     def on_tick(r):

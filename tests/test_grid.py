@@ -10,14 +10,14 @@ import numpy as np
 import pytest
 import yaml
 
-from controller.pipeline import ControlPipeline
-from controller.robot import RobotConfigError, load_robot, robot_from_config
-from server.grid.generator import Run, build_scenario, effector_start, far_targets, runs
-from server.grid.spec import GRIDS_DIR, load_grid, parse_grid
-from server.grid.task import run_task
-from server.runner import ScenarioRunner
-from server.scenario import ScenarioError, parse_scenario
-from sim import Simulation
+from seiko_teleop.controller.pipeline import ControlPipeline
+from seiko_teleop.controller.robot import RobotConfigError, load_robot, robot_from_config
+from seiko_teleop.server.grid.generator import Run, build_scenario, effector_start, far_targets, runs
+from seiko_teleop.server.grid.spec import GRIDS_DIR, load_grid, parse_grid
+from seiko_teleop.server.grid.task import run_task
+from seiko_teleop.server.runner import ScenarioRunner
+from seiko_teleop.server.scenario import ScenarioError, parse_scenario
+from seiko_teleop.sim import Simulation
 
 G = 9.81
 
@@ -201,7 +201,7 @@ def test_a_run_ends_at_the_fall(fig7, robot):
     base = {**fig7.scenario, "model_error": {"payload": {"effector": "left_hand", "mass": 0.0, "at": "contact"}}}
     grid = fig7.subset(rows=[20], columns=[12], trials=1).model_copy(update={"robot_config": {}, "scenario": base})
     rec = run_task(grid.model_dump(mode="json"), Run("full", 20.0, 12.0, 0).__dict__,
-                   __import__("server.grid.results", fromlist=["code_version"]).code_version(), "test")
+                   __import__("seiko_teleop.server.grid.results", fromlist=["code_version"]).code_version(), "test")
     assert rec["fell"] and rec["status"] == "fell"
     assert rec["sim_time_s"] < rec["duration_s"] - 1.0                                    # s, stopped early
     assert rec["sim_time_s"] == pytest.approx(rec["fall_time_s"], abs=2 * robot.dt + 1e-9)
@@ -249,8 +249,8 @@ def test_the_docs_fig7_section_is_what_the_kept_results_file_gives():
     import json
     from pathlib import Path
 
-    from server.grid.report import markdown, report_records
-    from server.grid.results import cell_counts, read_results
+    from seiko_teleop.server.grid.report import markdown, report_records
+    from seiko_teleop.server.grid.results import cell_counts, read_results
 
     docs = Path(__file__).parents[1] / "docs"
     grid = load_grid("fig7")

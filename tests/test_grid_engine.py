@@ -17,8 +17,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from server.grid.results import cell_counts, read_results
-from server.grid.spec import load_grid
+from seiko_teleop.server.grid.results import cell_counts, read_results
+from seiko_teleop.server.grid.spec import load_grid
 
 SMALL = {
     "name": "small", "seed": 3, "trials": 1,
@@ -122,7 +122,7 @@ def test_a_killed_worker_run_is_retried_and_reported(tmp_path):
     import dask
     from distributed import Client, LocalCluster
 
-    from server.grid.engine import run_grid
+    from seiko_teleop.server.grid.engine import run_grid
 
     path = small_grid(tmp_path, name="kill", modes=[SMALL["modes"][2]])
     grid = load_grid(path).subset(rows=[20], columns=[0])

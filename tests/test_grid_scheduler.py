@@ -15,9 +15,9 @@ from pathlib import Path
 import pytest
 from test_grid_engine import SMALL, check_results, seiko, small_grid
 
-from server.grid.results import read_results
-from server.grid.spec import load_grid
-from server.nodes.harness import free_port
+from seiko_teleop.server.grid.results import read_results
+from seiko_teleop.server.grid.spec import load_grid
+from seiko_teleop.server.nodes.harness import free_port
 
 DASK = str(Path(sys.executable).with_name("dask"))
 

@@ -22,8 +22,8 @@ import zenoh
 from conftest import FEET, RERUN_ONCE, WEIGHT_ABOVE_SENSORS, feet_force, rerun_cli, settled, standing
 from test_recording import column
 
-from server.bus import Bus
-from server.protocol import rerun_urls
+from seiko_teleop.server.bus import Bus
+from seiko_teleop.server.protocol import rerun_urls
 
 pytestmark = [pytest.mark.timeout(300), pytest.mark.live, RERUN_ONCE]
 
@@ -214,7 +214,7 @@ def test_recording_start_stop_writes_the_runner_entities(stack, bus):
     r = command(bus, {"type": "recording", "action": "stop"})
     assert r["ok"] and r["result"]["samples"] >= 80 and r["result"]["bytes"] > 10_000, r
     path = stack.recordings / "live_test.rrd"
-    from server.recording import RecordingReader
+    from seiko_teleop.server.recording import RecordingReader
     with RecordingReader(path) as rec:
         cols = set(rec.columns())
     for entity in ("/contacts/left_foot/force/desired", "/contacts/left_foot/force/measured",
@@ -237,7 +237,7 @@ def test_rerun_serve_streams_the_live_state_to_a_grpc_client_and_serves_the_view
     finally:
         client.terminate()
         client.wait(10)
-    from server.recording import RecordingReader
+    from seiko_teleop.server.recording import RecordingReader
     with RecordingReader(out / "output.rrd") as rec:
         entities, df = rec.entities(), rec.dataframe()
     assert {"/contacts/left_foot/force/desired", "/contacts/left_foot/force/measured", "/contacts/right_foot/enabled",
@@ -253,10 +253,10 @@ def test_rerun_serve_streams_the_live_state_to_a_grpc_client_and_serves_the_view
 def test_nodes_built_with_a_scenario_start_at_its_initial_posture(robot, stack):
     """``seiko robot|control --scenario``: the simulation and the control pipeline (before the first
     frame) start at ``server.runner.initial_posture`` (the runner's start), not the default posture."""
-    from server.nodes.control import ControlNode
-    from server.nodes.robot import make_simulation
-    from server.runner import initial_posture
-    from server.scenario import load_scenario
+    from seiko_teleop.server.nodes.control import ControlNode
+    from seiko_teleop.server.nodes.robot import make_simulation
+    from seiko_teleop.server.runner import initial_posture
+    from seiko_teleop.server.scenario import load_scenario
 
     scn = load_scenario("hand_support_disturbance")
     q0 = initial_posture(robot, scn)
@@ -348,8 +348,8 @@ def test_reset_with_a_scenario_restarts_robot_and_control(own_stack, own_bus):
 def test_reset_to_a_scenario_starts_the_robot_at_its_initial_posture(robot, own_stack, own_bus):
     """The robot node's simulation after ``reset`` (as after ``seiko run --scenario``) stands at the
     scenario's ``initial.joints``: measured before its first move (0.5 s), within the servos' sag."""
-    from server.runner import initial_posture
-    from server.scenario import load_scenario
+    from seiko_teleop.server.runner import initial_posture
+    from seiko_teleop.server.scenario import load_scenario
 
     q0 = initial_posture(robot, load_scenario("hand_support_disturbance"))[7:]
     epoch = own_stack.wait_state(own_bus)["epoch"]

@@ -23,9 +23,9 @@ from conftest import FEET, RERUN_ONCE, settled, start_stack
 from test_api import http
 from test_recording import column
 
-from server.recording import RecordingReader
-from server.runner import ScenarioRunner
-from server.scenario import load_scenario
+from seiko_teleop.server.recording import RecordingReader
+from seiko_teleop.server.runner import ScenarioRunner
+from seiko_teleop.server.scenario import load_scenario
 
 pytestmark = [pytest.mark.timeout(300), pytest.mark.live, RERUN_ONCE]
 

@@ -18,7 +18,8 @@ from pathlib import Path
 import pytest
 from conftest import RERUN_ONCE
 
-from server.nodes.harness import Deadline, LocalStack, api_health, free_port
+from seiko_teleop.server import SEIKO_CLI
+from seiko_teleop.server.nodes.harness import Deadline, LocalStack, api_health, free_port
 
 pytestmark = [pytest.mark.timeout(300), pytest.mark.live, RERUN_ONCE]
 ROOT = Path(__file__).resolve().parents[1]
@@ -43,7 +44,7 @@ def test_seiko_run_starts_restarts_and_stops_everything(tmp_path):
     bus_port, api_port, web_port, grpc_port, viewer_port = (free_port() for _ in range(5))
     prefix = f"run{os.getpid()}"
     log = open(tmp_path / "run.log", "w+")               # noqa: SIM115 - read back below
-    proc = subprocess.Popen([sys.executable, "-m", "server.cli", "run", "--bus-port", str(bus_port), "--api-port",
+    proc = subprocess.Popen([*SEIKO_CLI, "run", "--bus-port", str(bus_port), "--api-port",
                              str(api_port), "--web-port", str(web_port), "--prefix", prefix,
                              "--recordings-dir", str(tmp_path / "rec"), "--rerun-serve", "--rerun-grpc-port",
                              str(grpc_port), "--rerun-web-port", str(viewer_port), "--realtime", "off"], stdout=log,
@@ -94,7 +95,7 @@ def test_the_default_realtime_policy_follows_the_core_count():
     """``seiko run``'s default, ``auto``: ordinary priority on 2 cores or fewer (SCHED_FIFO, and nice
     −10 once it counted across sessions, starved a browser on the same machine: docs/benchmarks.md,
     Live service), SCHED_FIFO above; an explicit policy stays."""
-    from server.live import choose_realtime
+    from seiko_teleop.server.live import choose_realtime
     assert [choose_realtime("auto", n)[0] for n in (1, 2, 3, 8)] == ["off", "off", "fifo", "fifo"]
     assert "2 CPU cores" in choose_realtime("auto", 2)[1]
     assert all(choose_realtime(p, 2) == (p, f"--realtime {p}") for p in ("fifo", "pinned", "nice", "off"))

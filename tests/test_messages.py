@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 from pydantic import BaseModel
 
-from server.messages import (
+from seiko_teleop.server.messages import (
     ControlEvent,
     ControlInfo,
     ControlState,
@@ -128,12 +128,12 @@ def test_real_node_messages_parse_with_the_models(robot):
     the robot description and world, an accepted and a refused command's replies and the events."""
     import numpy as np
 
-    from server.bus import Bus
-    from server.descriptions import mesh_files
-    from server.nodes.commands import LIVE_MODES
-    from server.nodes.control import ControlNode
-    from server.nodes.robot import RobotNode
-    from server.scenario import load_scenario
+    from seiko_teleop.server.bus import Bus
+    from seiko_teleop.server.descriptions import mesh_files
+    from seiko_teleop.server.nodes.commands import LIVE_MODES
+    from seiko_teleop.server.nodes.control import ControlNode
+    from seiko_teleop.server.nodes.robot import RobotNode
+    from seiko_teleop.server.scenario import load_scenario
 
     endpoint, prefix = f"tcp/127.0.0.1:{_free_port()}", f"msg_{_free_port()}"
     scn = load_scenario("hand_support_disturbance")

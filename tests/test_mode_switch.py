@@ -5,9 +5,9 @@ commands by that offset in one tick."""
 import numpy as np
 import pytest
 
-from controller.pipeline import TRANSFER_TIME
-from server.runner import ScenarioRunner
-from server.scenario import parse_scenario
+from seiko_teleop.controller.pipeline import TRANSFER_TIME
+from seiko_teleop.server.runner import ScenarioRunner
+from seiko_teleop.server.scenario import parse_scenario
 
 SWITCH_AT = 5.0          # s
 OVERRIDE = {"left_foot": [0, 0, 560.0], "right_foot": [0, 0, 325.0]}    # N: a 63/37 split to track

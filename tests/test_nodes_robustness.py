@@ -17,10 +17,10 @@ import numpy as np
 import pytest
 from conftest import RERUN_ONCE
 
-from server.bus import Bus
-from server.nodes.harness import free_port
-from server.nodes.state import STATS_WINDOW, Timing
-from server.protocol import SENSOR_MAGIC, FrameWriter, SensorLayout
+from seiko_teleop.server.bus import Bus
+from seiko_teleop.server.nodes.harness import free_port
+from seiko_teleop.server.nodes.state import STATS_WINDOW, Timing
+from seiko_teleop.server.protocol import SENSOR_MAGIC, FrameWriter, SensorLayout
 
 pytestmark = [pytest.mark.timeout(180), pytest.mark.live, RERUN_ONCE]
 
@@ -108,7 +108,7 @@ def test_timing_summary_caps_last_to_the_window_and_refuses_non_positive_values(
 
 
 def test_stats_query_names_last_for_bad_values_and_caps_large_ones(robot, hub, prefix):
-    from server.nodes.control import ControlNode
+    from seiko_teleop.server.nodes.control import ControlNode
 
     with client(hub, prefix, "control") as bus, client(hub, prefix) as asker:
         node = ControlNode(bus, robot)
@@ -129,7 +129,7 @@ def test_stats_query_names_last_for_bad_values_and_caps_large_ones(robot, hub, p
 
 # --- 2. velocity.duration ---------------------------------------------------------------------------
 def test_a_velocity_longer_than_one_second_is_refused_naming_duration(robot, hub, prefix):
-    from server.nodes.control import ControlNode
+    from seiko_teleop.server.nodes.control import ControlNode
 
     with client(hub, prefix, "control") as bus, client(hub, prefix) as asker:
         ControlNode(bus, robot)
@@ -145,9 +145,9 @@ def test_a_velocity_longer_than_one_second_is_refused_naming_duration(robot, hub
 
 # --- 3. the recorder survives malformed messages ----------------------------------------------------
 def test_the_recorder_drops_malformed_messages_and_records_the_next_valid_ones(robot, hub, prefix, tmp_path):
-    from server.nodes.control import ControlNode
-    from server.nodes.recorder import RecorderNode
-    from server.recording import RecordingReader
+    from seiko_teleop.server.nodes.control import ControlNode
+    from seiko_teleop.server.nodes.recorder import RecorderNode
+    from seiko_teleop.server.recording import RecordingReader
 
     with client(hub, prefix, "recorder") as rbus, client(hub, prefix) as bus, \
             client(hub, f"{prefix}_tpl", "control") as tbus:
@@ -206,10 +206,10 @@ def test_the_recorder_drops_malformed_messages_and_records_the_next_valid_ones(r
 
 # --- 4. reset without a scenario: the current one on both nodes ------------------------------------
 def test_a_reset_without_a_scenario_restarts_both_nodes_with_the_current_one(robot, hub, prefix):
-    from server.nodes.control import ControlNode
-    from server.nodes.robot import RobotNode
-    from server.runner import initial_posture
-    from server.scenario import load_scenario
+    from seiko_teleop.server.nodes.control import ControlNode
+    from seiko_teleop.server.nodes.robot import RobotNode
+    from seiko_teleop.server.runner import initial_posture
+    from seiko_teleop.server.scenario import load_scenario
 
     scn = load_scenario("hand_support_disturbance")
     arm = [robot.joint_names.index(n) for n in scn.initial.joints]
@@ -257,7 +257,7 @@ class SensorSource:
     ``P/robot/sensors`` as the robot node does, with an optional mutation of the values."""
 
     def __init__(self, robot, bus: Bus):
-        from server.nodes.robot import make_simulation
+        from seiko_teleop.server.nodes.robot import make_simulation
 
         self.layout = SensorLayout.from_robot(robot)
         self.writer = FrameWriter(SENSOR_MAGIC, self.layout.values)
@@ -294,7 +294,7 @@ def commands_of(c: Collector, key: str, epoch: int) -> list[int]:
 
 
 def test_a_failing_initialisation_is_an_error_event_and_retried_at_the_next_frame(robot, hub, prefix):
-    from server.nodes.control import ControlNode
+    from seiko_teleop.server.nodes.control import ControlNode
 
     with client(hub, prefix, "control") as cbus, client(hub, prefix, "robot") as robus, client(hub, prefix) as bus:
         node = ControlNode(cbus, robot)
@@ -342,7 +342,7 @@ def test_a_foreign_frame_with_a_new_epoch_leaves_control_and_the_operators_targe
     """Issue 15 item 6: a sensor frame of a new epoch from another publisher re-initialised control
     and wiped the operator's contacts and targets. Now it is ignored while the robot's own epoch is
     still arriving, and taken over only once that has stopped for EPOCH_QUIET_S (a restart)."""
-    from server.nodes.control import EPOCH_QUIET_S, ControlNode
+    from seiko_teleop.server.nodes.control import EPOCH_QUIET_S, ControlNode
 
     with client(hub, prefix, "control") as cbus, client(hub, prefix, "robot") as robus, \
             client(hub, prefix, "intruder") as ibus, client(hub, prefix) as bus:
@@ -400,8 +400,8 @@ def test_a_tick_that_raises_is_an_error_event_skipped_and_the_loop_goes_on(robot
     """The trigger: a scenario event that the dispatcher cannot apply and that raises something
     other than the stack's CommandError (a ``duration`` that is not a number, built with
     ``model_construct`` past the scenario validation) — an unexpected exception inside ``_tick``."""
-    from server.nodes.control import ControlNode
-    from server.scenario import Event, Scenario, Velocity
+    from seiko_teleop.server.nodes.control import ControlNode
+    from seiko_teleop.server.scenario import Event, Scenario, Velocity
 
     bad = Event.model_construct(at=0.2, velocity=Velocity.model_construct(
         effector="left_hand", linear=(0.0, 0.0, 0.0), angular=(0.0, 0.0, 0.0), duration="long"))
@@ -436,7 +436,7 @@ def test_a_tick_that_raises_is_an_error_event_skipped_and_the_loop_goes_on(robot
 
 # --- 6. the robot node's field paths --------------------------------------------------------------
 def test_the_robot_node_names_list_fields_with_brackets(robot, hub, prefix):
-    from server.nodes.robot import RobotNode
+    from seiko_teleop.server.nodes.robot import RobotNode
 
     with client(hub, prefix, "robot") as robus, client(hub, prefix) as bus:
         node = RobotNode(robus, robot)
@@ -468,8 +468,8 @@ def test_the_state_gives_each_contact_the_frame_its_forces_are_in(robot):
     """A foot's forces are in its sole frame, a hand's in its contact frame: the state's ``rotation``
     must be that frame in the world (it was the identity for feet, so the UI drew a yawed foot's
     force in world axes)."""
-    from controller.pipeline import ControlPipeline
-    from server.nodes.state import snapshot
+    from seiko_teleop.controller.pipeline import ControlPipeline
+    from seiko_teleop.server.nodes.state import snapshot
 
     pipeline = ControlPipeline(robot, "open_loop")
     q = robot.q_default.copy()

@@ -14,7 +14,7 @@ The measured joint torques are read from the simulator every tick (``on_tick``).
 import numpy as np
 import pytest
 
-from server.runner import ScenarioRunner
+from seiko_teleop.server.runner import ScenarioRunner
 from tests.paper_runs import robot, series, times, window
 
 pytestmark = pytest.mark.slow        # whole closed-loop runs of a shipped scenario

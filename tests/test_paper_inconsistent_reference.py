@@ -8,8 +8,8 @@ made with the scenario's file and only the switched-to mode differs.
 import numpy as np
 import pytest
 
-from server.runner import ScenarioRunner
-from server.scenario import load_scenario
+from seiko_teleop.server.runner import ScenarioRunner
+from seiko_teleop.server.scenario import load_scenario
 from tests.paper_runs import robot, series, times, window
 
 pytestmark = pytest.mark.slow        # whole closed-loop runs of a shipped scenario

@@ -12,7 +12,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from server.runner import ScenarioRunner
+from seiko_teleop.server.runner import ScenarioRunner
 from tests.paper_runs import robot, series, window
 
 pytestmark = pytest.mark.slow        # whole closed-loop runs of a shipped scenario

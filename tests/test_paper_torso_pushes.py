@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from bench.bench_damping import decrement
-from server.runner import ScenarioRunner
-from server.scenario import load_scenario
+from seiko_teleop.server.runner import ScenarioRunner
+from seiko_teleop.server.scenario import load_scenario
 
 pytestmark = pytest.mark.slow        # whole closed-loop runs of a shipped scenario
 

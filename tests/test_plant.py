@@ -11,9 +11,9 @@ import pinocchio as pin
 import pytest
 from pydantic import ValidationError
 
-from controller.robot import load_robot, robot_from_config
-from sim import ModelError, Simulation
-from sim.plant import SensorErrorModel, dead_band, resolve_model_error
+from seiko_teleop.controller.robot import load_robot, robot_from_config
+from seiko_teleop.sim import ModelError, Simulation
+from seiko_teleop.sim.plant import SensorErrorModel, dead_band, resolve_model_error
 
 G = 9.81
 FEET = ("left_foot", "right_foot")
@@ -292,8 +292,8 @@ def test_hand_payload_hangs_where_it_is_attached(robot, at):
     wrist it carries none of it."""
     import mujoco
 
-    from sim.model import build_model
-    from sim.spec import Payload
+    from seiko_teleop.sim.model import build_model
+    from seiko_teleop.sim.spec import Payload
 
     mass = 5.0
     built = {"none": build_model(robot),

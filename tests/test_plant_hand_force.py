@@ -11,11 +11,11 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from controller.estimation import Measurements, WrenchEstimator
-from controller.robot import RobotConfigError, load_robot, robot_from_config
-from controller.torque_force import JointTorqueForce, torque_force_estimators
-from server.cli import main
-from sim import Simulation, Wall
+from seiko_teleop.controller.estimation import Measurements, WrenchEstimator
+from seiko_teleop.controller.robot import RobotConfigError, load_robot, robot_from_config
+from seiko_teleop.controller.torque_force import JointTorqueForce, torque_force_estimators
+from seiko_teleop.server.cli import main
+from seiko_teleop.sim import Simulation, Wall
 from tests.mujoco_contacts import contact_force_on_hand
 
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED

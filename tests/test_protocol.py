@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from server.nodes.commands import CommandRejected, as_event, check_rules, parse_command
-from server.protocol import (
+from seiko_teleop.server.nodes.commands import CommandRejected, as_event, check_rules, parse_command
+from seiko_teleop.server.protocol import (
     COMMAND_MAGIC,
     HEADER,
     SENSOR_MAGIC,
@@ -23,7 +23,7 @@ from server.protocol import (
     floats,
     read_frame,
 )
-from server.scenario import RobotInfo
+from seiko_teleop.server.scenario import RobotInfo
 
 INFO = RobotInfo.from_config("talos")
 FEET = {"left_foot", "right_foot"}

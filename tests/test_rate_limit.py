@@ -14,10 +14,10 @@ import uuid
 
 import pytest
 
-from server.bus import Bus
-from server.nodes.control import ControlNode
-from server.nodes.harness import free_port
-from server.nodes.rate_limit import COMMAND_BURST, COMMAND_RATE_HZ, ClientRates
+from seiko_teleop.server.bus import Bus
+from seiko_teleop.server.nodes.control import ControlNode
+from seiko_teleop.server.nodes.harness import free_port
+from seiko_teleop.server.nodes.rate_limit import COMMAND_BURST, COMMAND_RATE_HZ, ClientRates
 
 pytestmark = pytest.mark.timeout(120)
 MOVE = {"type": "move", "effector": "left_hand", "delta": [0.0, 0.0, 0.001]}
@@ -63,7 +63,7 @@ def test_a_flooding_client_is_refused_and_another_is_served(robot):
 
 def test_moves_queued_before_a_tick_are_coalesced_to_the_newest(robot):
     """Superseded moves cost the loop nothing: the newest per effector is applied at the tick."""
-    from server.nodes.commands import parse_command
+    from seiko_teleop.server.nodes.commands import parse_command
 
     port, prefix = free_port(), "coal" + uuid.uuid4().hex[:8]
     node_bus = Bus("control", prefix, listen=[f"tcp/127.0.0.1:{port}"])
@@ -88,8 +88,8 @@ def test_moves_queued_before_a_tick_are_coalesced_to_the_newest(robot):
 
 def test_expert_commands_can_be_turned_off(robot):
     """``--no-expert`` (seiko run, control, robot): override_force and disturbance refused, naming the type."""
-    from server.cli import build_parser
-    from server.nodes.commands import CommandRejected, parse_command
+    from seiko_teleop.server.cli import build_parser
+    from seiko_teleop.server.nodes.commands import CommandRejected, parse_command
 
     assert build_parser().parse_args(["run", "--no-expert"]).no_expert
     assert build_parser().parse_args(["control", "--no-expert"]).no_expert

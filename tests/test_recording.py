@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 from conftest import RERUN_ONCE, rerun_cli
 
-from server import rrd_files
-from server.nodes.harness import free_port
-from server.nodes.state import desired_state
-from server.recording import Recorder, RecordingReader, Serve, contact_force_path, default_blueprint
-from server.runner import ScenarioRunner
+from seiko_teleop.server import rrd_files
+from seiko_teleop.server.nodes.harness import free_port
+from seiko_teleop.server.nodes.state import desired_state
+from seiko_teleop.server.recording import Recorder, RecordingReader, Serve, contact_force_path, default_blueprint
+from seiko_teleop.server.runner import ScenarioRunner
 
 EFFECTORS = ("left_foot", "right_foot", "left_hand", "right_hand")
 DURATION = 8.0          # covers the hand contact (6 s) and the start of the push (7 s)

@@ -17,9 +17,9 @@ from contextlib import contextmanager
 import pytest
 from conftest import rerun_cli, settled
 
-from server import rrd_files
-from server.nodes.harness import LocalStack
-from server.recording import RecordingReader
+from seiko_teleop.server import rrd_files
+from seiko_teleop.server.nodes.harness import LocalStack
+from seiko_teleop.server.recording import RecordingReader
 
 pytestmark = pytest.mark.timeout(300)
 RATE_HZ = 50.0                     # the state rate the recorder logs at

@@ -23,10 +23,15 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-import controller
-from controller.contacts import center_of_pressure, plane_polytope_matrix, point_polytope_matrix, polytope_offset
-from controller.equilibrium import static_residual
-from controller.errors import CommandError, SolverError
+from seiko_teleop import controller
+from seiko_teleop.controller.contacts import (
+    center_of_pressure,
+    plane_polytope_matrix,
+    point_polytope_matrix,
+    polytope_offset,
+)
+from seiko_teleop.controller.equilibrium import static_residual
+from seiko_teleop.controller.errors import CommandError, SolverError
 
 BASE_TOL = 1e-3      # N, N·m (see module docstring)
 JOINT_TOL = 1e-3     # N·m

@@ -6,7 +6,7 @@ foot's torque-rate limit) and, the held state being the same, every later tick f
 now widens the wrench-rate box for that one tick (status ``solved_relaxed_rates``).
 """
 
-from controller import Phase, Retargeter
+from seiko_teleop.controller import Phase, Retargeter
 
 
 def test_unloading_with_a_saturated_posture_finishes_without_freezing(robot):

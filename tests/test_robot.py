@@ -17,8 +17,8 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-import controller
-from controller.robot import ROBOTS_DIR, RobotConfigError, robot_from_config
+from seiko_teleop import controller
+from seiko_teleop.controller.robot import ROBOTS_DIR, RobotConfigError, robot_from_config
 
 DEG15 = math.radians(15.0)  # rad, SEIKO joint-position margin (seiko-reference-implementation.md §6.3)
 

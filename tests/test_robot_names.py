@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from controller.robot_config import ROBOTS_DIR, read_config, shipped
+from seiko_teleop.controller.robot_config import ROBOTS_DIR, read_config, shipped
 from tests.paper_runs import robot
 
 ROOT = Path(__file__).parents[1]
@@ -18,10 +18,10 @@ CODE_DIRS = ("controller", "sim", "server", "web")
 
 
 def code_files() -> list[Path]:
-    out = []
+    out, robots = [], ROBOTS_DIR.resolve()      # (resolved: the package may be imported through a link)
     for d in CODE_DIRS:
         out += [p for p in (ROOT / d).rglob("*") if p.suffix in (".py", ".js", ".html", ".css")
-                and ROBOTS_DIR not in p.parents]
+                and robots not in p.resolve().parents]
     return sorted(out)
 
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from server.rotations import (
+from seiko_teleop.server.rotations import (
     as_rotation,
     matrices_to_xyzw,
     matrix_to_wxyz,

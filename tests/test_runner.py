@@ -5,9 +5,9 @@ import json
 import numpy as np
 import pytest
 
-from controller import Phase
-from server.runner import ScenarioRunner
-from server.scenario import load_scenario, parse_scenario
+from seiko_teleop.controller import Phase
+from seiko_teleop.server.runner import ScenarioRunner
+from seiko_teleop.server.scenario import load_scenario, parse_scenario
 from tests.paper_runs import KINEMATIC_GROUP, Trace, kinematic
 
 G = 9.81

@@ -5,7 +5,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from server.scenario import (
+from seiko_teleop.server.scenario import (
     SCENARIOS_DIR,
     RobotInfo,
     Scenario,

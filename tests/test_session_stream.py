@@ -16,7 +16,7 @@ import time
 import pytest
 from test_recording_crash import recording_stack, start_recording
 
-from server.scenario import load_scenario
+from seiko_teleop.server.scenario import load_scenario
 
 pytestmark = [pytest.mark.timeout(400), pytest.mark.live]
 TICK_S = 0.002

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from server.scenario import list_scenarios, load_scenario
+from seiko_teleop.server.scenario import list_scenarios, load_scenario
 from tests.paper_runs import KINEMATIC_GROUP, SHARED_KINEMATIC, kinematic
 from tests.test_retargeting import TOLERANCES
 

@@ -9,10 +9,10 @@ import pinocchio as pin
 import pytest
 from pydantic import ValidationError
 
-from controller.robot import load_robot
-from sim import Box, Disturbance, ModelError, Payload, Simulation, Wall, build_model, parse_world
-from sim.options import SimOptions
-from sim.world import BODY_BIT, CONTACT_BIT
+from seiko_teleop.controller.robot import load_robot
+from seiko_teleop.sim import Box, Disturbance, ModelError, Payload, Simulation, Wall, build_model, parse_world
+from seiko_teleop.sim.options import SimOptions
+from seiko_teleop.sim.world import BODY_BIT, CONTACT_BIT
 
 G = 9.81
 

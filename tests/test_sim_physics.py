@@ -8,10 +8,10 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from controller.geometry import frame_from_normal
-from controller.robot import load_robot
-from sim import Disturbance, ModelError, Payload, Simulation, Wall
-from sim.postures import hold_commands, one_foot_posture
+from seiko_teleop.controller.geometry import frame_from_normal
+from seiko_teleop.controller.robot import load_robot
+from seiko_teleop.sim import Disturbance, ModelError, Payload, Simulation, Wall
+from seiko_teleop.sim.postures import hold_commands, one_foot_posture
 from tests import paper_runs
 from tests.mujoco_contacts import contact_force_on_hand
 

@@ -13,9 +13,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from controller.dense_qp import MAX_ITER_IN, NOT_RUN, TICK_ITERATIONS, DenseQP
-from server.runner import ScenarioRunner
-from server.scenario import parse_scenario
+from seiko_teleop.controller.dense_qp import MAX_ITER_IN, NOT_RUN, TICK_ITERATIONS, DenseQP
+from seiko_teleop.server.runner import ScenarioRunner
+from seiko_teleop.server.scenario import parse_scenario
 
 
 def random_qp(scale: float) -> DenseQP:

@@ -18,11 +18,11 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-import controller
-from controller import Phase
-from controller.contacts import center_of_pressure
-from controller.equilibrium import static_residual
-from controller.errors import CommandError
+from seiko_teleop import controller
+from seiko_teleop.controller import Phase
+from seiko_teleop.controller.contacts import center_of_pressure
+from seiko_teleop.controller.equilibrium import static_residual
+from seiko_teleop.controller.errors import CommandError
 
 G = 9.81   # m/s²
 
@@ -344,7 +344,7 @@ def test_unloading_is_cancelled_after_repeated_failures(robot, monkeypatch):
     """A held state repeats the same problem: an unloading the QP cannot continue would freeze the
     retargeting for good. After ABORT_UNLOADING_AFTER_FAILED_TICKS consecutive failures the
     unloading is cancelled (reported, the contact stays enabled) and the next ticks solve."""
-    from controller.teleop import ABORT_UNLOADING_AFTER_FAILED_TICKS as N
+    from seiko_teleop.controller.teleop import ABORT_UNLOADING_AFTER_FAILED_TICKS as N
     rt = start(robot)
     rt.set_contact("right_foot", False)
     for _ in range(100):

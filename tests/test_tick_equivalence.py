@@ -27,9 +27,9 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-import controller
-from controller.equilibrium import static_residual
-from controller.geometry import clamp_norm, rotation_error
+from seiko_teleop import controller
+from seiko_teleop.controller.equilibrium import static_residual
+from seiko_teleop.controller.geometry import clamp_norm, rotation_error
 
 RTOL = 1e-12
 
@@ -214,7 +214,7 @@ def test_retargeting_kernel_equals_the_numpy_build(robot):
 def test_log3_and_clamp_norm_kernels(robot):
     """rad: random rotations, small angles (1e-9…1e-3 rad) and angles within 1e-2 of π; clamp_norm with
     in-radius, scaled, infinite and NaN vectors."""
-    from controller.kernels import clamp_norm3, rotation_error3
+    from seiko_teleop.controller.kernels import clamp_norm3, rotation_error3
 
     rng = np.random.default_rng(3)
     work, out = np.zeros((3, 3)), np.zeros(3)
@@ -316,7 +316,7 @@ def test_controller_kernel_equals_the_numpy_assembly(robot):
     """The SEIKO Controller's H, g, A, b, C, l, u and its integration terms M (1), r (rad/s) on the
     recorded ticks of contact_switch in closed loop (MuJoCo; both feet and the right hand in contact,
     the left hand free with its retargeted target, the right foot unloading from 1.0 s), 1e-12 relative."""
-    from server.runner import ScenarioRunner
+    from seiko_teleop.server.runner import ScenarioRunner
 
     runner = ScenarioRunner("contact_switch", robot=robot, controller="seiko", meshes=False)
     ctrl = runner.pipeline.control.controller

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from controller.estimation import TorqueLimitAdaptation
+from seiko_teleop.controller.estimation import TorqueLimitAdaptation
 
 DT = 0.002
 

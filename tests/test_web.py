@@ -20,10 +20,10 @@ import pytest
 import zenoh
 from conftest import RERUN_ONCE
 
-from server.bus import make_config
-from server.protocol import Keys
-from web.bus import BusClient, describe_reply
-from web.frames import mat_to_wxyz, wxyz_to_xyzw, xyzw_to_mat, xyzw_to_wxyz
+from seiko_teleop.server.bus import make_config
+from seiko_teleop.server.protocol import Keys
+from seiko_teleop.web.bus import BusClient, describe_reply
+from seiko_teleop.web.frames import mat_to_wxyz, wxyz_to_xyzw, xyzw_to_mat, xyzw_to_wxyz
 
 pytestmark = [pytest.mark.timeout(120), pytest.mark.live, RERUN_ONCE]
 
@@ -50,8 +50,8 @@ _DESCRIBED: dict = {}
 def _descriptions(robot):
     """The real producers' P/robot/info and P/control/info and the mesh files, once per module."""
     if id(robot) not in _DESCRIBED:
-        from server.descriptions import control_info, mesh_files, robot_description
-        from server.protocol import SensorLayout
+        from seiko_teleop.server.descriptions import control_info, mesh_files, robot_description
+        from seiko_teleop.server.protocol import SensorLayout
         _DESCRIBED[id(robot)] = (robot_description(robot, SensorLayout.from_robot(robot), 1, None),
                                  control_info(robot), mesh_files(robot))
     return _DESCRIBED[id(robot)]
@@ -95,7 +95,7 @@ class FakeNodes:
                                              "desired": M.translation.tolist(), "desired_quaternion": quat,
                                              "saturated": False}
         self.tokens = {n: self.session.liveliness().declare_token(self.k.alive(n)) for n in ("robot", "control")}
-        from server.descriptions import mesh_reply, world_message
+        from seiko_teleop.server.descriptions import mesh_reply, world_message
         self.info, self.control_info, meshes = _descriptions(robot)
         self.world_message = world_message(self.world)
         self.mesh = lambda request: mesh_reply(meshes, request)
@@ -201,7 +201,7 @@ class FakeNodes:
 
 @pytest.fixture(scope="module")
 def robot():
-    from controller.robot import load_robot
+    from seiko_teleop.controller.robot import load_robot
     return load_robot()
 
 
@@ -230,8 +230,8 @@ def test_the_robot_from_the_bus_messages_poses_the_frames_as_the_controller(robo
     1e-9 m / 1e-9 of the rotation."""
     import pinocchio as pin
 
-    from server.messages import ControlInfo, RobotDescription
-    from web.robot_model import RobotView
+    from seiko_teleop.server.messages import ControlInfo, RobotDescription
+    from seiko_teleop.web.robot_model import RobotView
     info, control, _ = _descriptions(robot)
     view = RobotView.from_messages(RobotDescription.model_validate(info), ControlInfo.model_validate(control))
     assert view.joint_names == list(robot.joint_names) and list(view.effectors) == list(robot.effectors)
@@ -257,14 +257,14 @@ def test_reply_descriptions_name_the_field():
 
 
 def test_world_objects_accepts_a_list_or_a_wrapped_list():
-    from web.app import world_objects
+    from seiko_teleop.web.app import world_objects
     assert world_objects([{"type": "box"}]) == [{"type": "box"}]
     assert world_objects({"protocol": 1, "world": []}) == []
     assert world_objects({"ok": False}) is None
 
 
 def test_torque_bars_show_the_most_loaded_joints():
-    from web.plots import torque_bars_html
+    from seiko_teleop.web.plots import torque_bars_html
     page = torque_bars_html(["a", "b", "c"], [0.2, 0.95, 0.5], n=2)
     assert page.index(">b<") < page.index(">c<") and ">a<" not in page
     assert "95%" in page and "#d62828" in page          # over 90 % of the limit: red
@@ -318,7 +318,7 @@ def test_coalesced_commands_keep_only_the_newest(nodes):
 # --- the app, headless ------------------------------------------------------------------------------
 @pytest.fixture
 def app(nodes):
-    from web.app import WebApp, parse_args
+    from seiko_teleop.web.app import WebApp, parse_args
     a = WebApp(parse_args(["--port", str(free_port()), "--connect", nodes.endpoint, "--prefix", "webtest",
                            "--quiet"]))
     thread = threading.Thread(target=a.run, daemon=True)
@@ -381,7 +381,7 @@ def test_gizmo_drag_sends_rate_limited_moves_composing_the_rotation(app, nodes):
     import asyncio
     from types import SimpleNamespace
 
-    from web.frames import mat_to_wxyz, xyzw_to_mat
+    from seiko_teleop.web.frames import mat_to_wxyz, xyzw_to_mat
     targets = app.scene.targets
     assert wait_for(lambda: targets.gizmos["left_hand"].visible and "left_hand" in targets._target_R)
     sent = []
@@ -425,7 +425,7 @@ def test_gizmo_update_after_end_leaves_the_drag_ended(app, nodes):
 
     import viser
 
-    from web import targets as targets_mod
+    from seiko_teleop.web import targets as targets_mod
     targets = app.scene.targets
     assert wait_for(lambda: targets.gizmos["left_hand"].visible and "left_hand" in targets._target_R)
     sent = []
@@ -459,7 +459,7 @@ def test_gizmo_update_after_end_leaves_the_drag_ended(app, nodes):
 def test_loop_event_set_from_other_threads_always_wakes_the_loop():
     import asyncio
 
-    from web.viser_events import LoopEvent
+    from seiko_teleop.web.viser_events import LoopEvent
     loop = asyncio.new_event_loop()
     event, done = LoopEvent(loop), threading.Event()
 
@@ -492,5 +492,5 @@ def test_loop_event_set_from_other_threads_always_wakes_the_loop():
 
 
 def test_the_app_guards_viser_buffers(app):
-    from web.viser_events import LoopEvent
+    from seiko_teleop.web.viser_events import LoopEvent
     assert isinstance(app.server._websock_server._broadcast_buffer.message_event, LoopEvent)

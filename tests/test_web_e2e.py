@@ -15,7 +15,10 @@ One test, in order (each step reads the bus with its own Zenoh session to check 
 6. a second browser, opened after the first closed, sees the same state (the left hand enabled and
    pushing) and takes the UI's screenshot (not blank; ``test-artifacts/web_e2e_ui.png``, and
    ``docs/ui.png`` — the README's image — when ``SEIKO_UPDATE_UI_PNG=1``);
-7. killing the control node removes its liveliness token from the bus and turns that second page's
+7. on that page, stopping the push and disabling the contact unlock the gizmo; the HTTP API moves
+   the hand's target 14 cm (another operator); a second real drag, grabbed where the bus says the
+   target now is, pulls it back ≥ 3 cm: the gizmo had followed the target there;
+8. killing the control node removes its liveliness token from the bus and turns that second page's
    connection indicator red.
 
 Every wait polls (the bus or the page) against a generous deadline (``DEADLINE``): on a loaded
@@ -34,17 +37,18 @@ import shutil
 import signal
 import socket
 import subprocess
-import sys
 import tempfile
 import threading
 import time
+import urllib.request
 from pathlib import Path
 
 import numpy as np
 import pytest
 from conftest import RERUN_ONCE
 
-from server.nodes.harness import STRETCH, Deadline
+from seiko_teleop.server import SEIKO_CLI
+from seiko_teleop.server.nodes.harness import STRETCH, Deadline
 
 ROOT = Path(__file__).resolve().parents[1]
 ARTIFACTS = ROOT / "test-artifacts"
@@ -179,14 +183,14 @@ class Live:
 
     def __init__(self, tmp: Path, realtime: str | None = None, scenario: str | None = None):
         self.prefix = f"e2e{os.getpid()}"
-        self.bus_port, api_port, self.web_port = free_port(), free_port(), free_port()
+        self.bus_port, self.api_port, self.web_port = free_port(), free_port(), free_port()
         if scenario is None:
             scenario = tmp / "web_e2e.yaml"
             scenario.write_text(SCENARIO, encoding="utf-8")
         env = dict(os.environ, OPENBLAS_NUM_THREADS="1", PYTHONUNBUFFERED="1")
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "server.cli", "run", "--scenario", str(scenario), "--prefix", self.prefix,
-             "--bus-port", str(self.bus_port), "--api-port", str(api_port), "--web-port", str(self.web_port),
+            [*SEIKO_CLI, "run", "--scenario", str(scenario), "--prefix", self.prefix,
+             "--bus-port", str(self.bus_port), "--api-port", str(self.api_port), "--web-port", str(self.web_port),
              "--recordings-dir", str(tmp / "recordings"), "--no-restart"]
             + ([] if realtime is None else ["--realtime", realtime]),
             cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
@@ -256,8 +260,8 @@ class BusReader:
     def __init__(self, prefix: str, port: int):
         import zenoh
 
-        from server.bus import make_config
-        from server.protocol import Keys
+        from seiko_teleop.server.bus import make_config
+        from seiko_teleop.server.protocol import Keys
         self.keys = Keys(prefix)
         self.session = zenoh.open(make_config(connect=[f"tcp/127.0.0.1:{port}"]))
         self._lock = threading.Lock()
@@ -324,6 +328,15 @@ class BusReader:
         for sub in self._subs:
             sub.undeclare()
         self.session.close()
+
+
+def api_move(port: int, effector: str, position) -> None:
+    """``POST /api/targets/{effector}`` on the loopback API (no token there by default): a move at 0.1 m/s."""
+    body = json.dumps({"position": [float(x) for x in position], "speed": 0.1}).encode()
+    req = urllib.request.Request(f"http://127.0.0.1:{port}/api/targets/{effector}", data=body, method="POST",
+                                 headers={"Content-Type": "application/json"})
+    with urllib.request.urlopen(req, timeout=30) as reply:
+        assert reply.status == 200, reply.read()
 
 
 def screen_point(X, cam_pos, look_at, view=VIEW) -> tuple[float, float]:
@@ -494,7 +507,7 @@ def test_browser_teleoperation_end_to_end(chromium, tmp_path):
             name.replace(ARTIFACTS / previous)
     # what a user gets from the README's first command: `seiko run` with its default real-time
     # policy, whatever it is on this machine (ordinary priority on <= 2 cores), said in the log
-    from server.live import choose_realtime
+    from seiko_teleop.server.live import choose_realtime
     default = choose_realtime("auto")
     log(f"seiko run's default real-time policy here: {default[0]} ({default[1]}); running it")
     live = Live(tmp_path)
@@ -595,7 +608,9 @@ def test_browser_teleoperation_end_to_end(chromium, tmp_path):
                 # redraw the scene on every state in one CPU-rendered GPU process
                 page.close()
                 page = None
-                other = open_page(browser, live.url, README_CAMERA, view=README_VIEW if UPDATE_UI_PNG else VIEW)
+                # (the README's camera for its image; else the first page's, which step 7 drags in)
+                other_camera = README_CAMERA if UPDATE_UI_PNG else (cam_pos, look_at)
+                other = open_page(browser, live.url, other_camera, view=README_VIEW if UPDATE_UI_PNG else VIEW)
                 log("the second browser's page connected")
                 other.locator('[data-effector="left_hand"][data-phase="enabled"]').wait_for()
                 log("the second browser's page shows left_hand enabled")
@@ -610,7 +625,47 @@ def test_browser_teleoperation_end_to_end(chromium, tmp_path):
                     log("copied to docs/ui.png")
                 page = other
 
-                # 7. kill the control node: its token leaves the bus and the page's indicator turns red
+                # 7. the contact released, another operator (the HTTP API) moves the free hand: the
+                # gizmo, locked on the contact pose while the contact was on, follows the target
+                # again, and a second real drag (back along its x arrow) starts from there. The drag
+                # is grabbed where the bus target projects on this page:
+                # a gizmo left where it was (a drag state that stuck stops it following the
+                # target) is 14 cm away and is not hit
+                view = README_VIEW if UPDATE_UI_PNG else VIEW
+                attempt(lambda: click_at(page, page.get_by_role("button", name="Stop left hand pushing")),
+                        lambda: bus.contact("left_hand").get("push_force") is None, "pushing stopped on the bus")
+                attempt(lambda: click_at(page, page.get_by_role("button", name="Disable left hand contact")),
+                        lambda: bus.contact("left_hand").get("phase") in ("disabling", "disabled"),
+                        "left_hand disabling on the bus")
+                wait_for(lambda: bus.contact("left_hand").get("phase") == "disabled", DEADLINE,
+                         what="left_hand disabled on the bus")
+                page.locator('[data-effector="left_hand"][data-phase="disabled"]').wait_for()
+                moved = np.asarray(bus.effector("left_hand")["target"]) + [-0.12, 0.0, 0.08]
+                api_move(live.api_port, "left_hand", moved)
+                wait_for(lambda: np.linalg.norm(np.asarray(bus.effector("left_hand")["target"]) - moved) < 0.005,
+                         DEADLINE, what="the API's move of the left hand target on the bus")
+                time.sleep(1.0)                      # the UI loop's next frames place the gizmo
+                back = iter(enumerate((0.12, 0.10, 0.14, 0.11, 0.13)))
+
+                def drag_back():
+                    i, along = next(back)
+                    if i:
+                        page.screenshot(path=ARTIFACTS / f"web_e2e_drag_missed_back_{i}.png", timeout=120_000)
+                    close_notifications(page)
+                    grab = screen_point(moved + [along, 0, 0], *other_camera, view=view)
+                    drop = screen_point(moved + [along - 0.10, 0, 0], *other_camera, view=view)
+                    page.mouse.move(*grab, steps=3)
+                    page.mouse.down()
+                    for f in np.linspace(0, 1, 6)[1:]:
+                        page.mouse.move(grab[0] + f * (drop[0] - grab[0]), grab[1] + f * (drop[1] - grab[1]))
+                    page.mouse.up()
+                attempt(drag_back, lambda: bus.effector("left_hand")["target"][0] < moved[0] - 0.03,
+                        "the second drag, from the moved target, on the bus")
+                final = np.asarray(bus.effector("left_hand")["target"])
+                log(f"second drag: from {moved.round(3)} to {final.round(3)}")
+                assert np.abs(final[1:] - moved[1:]).max() < 0.02, (final, moved)   # m: along the grabbed x arrow only
+
+                # 8. kill the control node: its token leaves the bus and the page's indicator turns red
                 pid = live.pid_of("control")
                 assert pid is not None, live.output()
                 assert "control" in bus.alive(), bus.alive()

@@ -6,7 +6,7 @@ tests/test_access.py; here the cookie's signature and expiry, which those tests 
 
 from __future__ import annotations
 
-from web.gate import COOKIE, SESSION_S, UiGate
+from seiko_teleop.web.gate import COOKIE, SESSION_S, UiGate
 
 TOKEN = "tok-gate"
 

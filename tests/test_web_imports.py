@@ -1,6 +1,7 @@
 """The UI is a pure bus client: nothing under web/ imports the controller or the simulator, directly
 (the AST of every web/*.py) or through what it imports (a fresh interpreter importing every web
-module loads no ``controller`` or ``sim`` module)."""
+module loads no ``controller`` or ``sim`` module). Both names count: the installed one
+(``seiko_teleop.controller``) and the folder's plain one."""
 
 from __future__ import annotations
 
@@ -13,6 +14,12 @@ from conftest import SUBPROCESS_HANG_S
 
 WEB = Path(__file__).resolve().parents[1] / "web"
 FORBIDDEN = ("controller", "sim")
+NAMESPACE = "seiko_teleop."          # the installed name of the project's packages (pyproject.toml)
+
+
+def _package(module: str) -> str:
+    """The project package a module name belongs to, under either name ("seiko_teleop.sim.x" → "sim")."""
+    return module.removeprefix(NAMESPACE).split(".")[0]
 
 
 def _imported(tree: ast.AST) -> list[tuple[int, str]]:
@@ -21,7 +28,8 @@ def _imported(tree: ast.AST) -> list[tuple[int, str]]:
         if isinstance(node, ast.Import):
             out += [(node.lineno, a.name) for a in node.names]
         elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
-            out.append((node.lineno, node.module))
+            # each name as module.name: ``from seiko_teleop import sim`` is an import of the simulator
+            out += [(node.lineno, f"{node.module}.{a.name}") for a in node.names]
         elif isinstance(node, ast.Call) and getattr(node.func, "attr", getattr(node.func, "id", "")) in (
                 "import_module", "__import__") and node.args and isinstance(node.args[0], ast.Constant):
             out.append((node.lineno, str(node.args[0].value)))
@@ -33,14 +41,14 @@ def test_no_web_module_imports_controller_or_sim():
     assert len(files) >= 10, files
     bad = [f"web/{f.name}:{line}: {name}" for f in files
            for line, name in _imported(ast.parse(f.read_text(encoding="utf-8"), str(f)))
-           if name.split(".")[0] in FORBIDDEN]
+           if _package(name) in FORBIDDEN]
     assert not bad, "\n".join(bad)
 
 
 def test_importing_the_ui_loads_neither_controller_nor_sim():
-    modules = [f"web.{f.stem}" for f in sorted(WEB.glob("*.py")) if f.stem != "__main__"]
+    modules = [f"{NAMESPACE}web.{f.stem}" for f in sorted(WEB.glob("*.py")) if f.stem != "__main__"]
     code = ("import sys\n" + "".join(f"import {m}\n" for m in modules)
-            + f"print(sorted(m for m in sys.modules if m.split('.')[0] in {FORBIDDEN!r}))")
+            + f"print(sorted(m for m in sys.modules if m.removeprefix({NAMESPACE!r}).split('.')[0] in {FORBIDDEN!r}))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=SUBPROCESS_HANG_S,
                          cwd=WEB.parent)
     assert out.returncode == 0, out.stderr

@@ -1,7 +1,7 @@
-"""``python -m web``: the browser UI (see :mod:`web.app`)."""
+"""``python -m seiko_teleop.web``: the browser UI (see :mod:`seiko_teleop.web.app`)."""
 
 import sys
 
-from web.app import main
+from seiko_teleop.web.app import main
 
 sys.exit(main())

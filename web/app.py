@@ -32,9 +32,9 @@ import sys  # noqa: E402
 import threading  # noqa: E402
 import time  # noqa: E402
 
-from server.bus import make_config  # noqa: E402
-from server.messages import WorldMessage  # noqa: E402
-from server.protocol import DEFAULT_PREFIX  # noqa: E402
+from seiko_teleop.server.bus import make_config  # noqa: E402
+from seiko_teleop.server.messages import WorldMessage  # noqa: E402
+from seiko_teleop.server.protocol import DEFAULT_PREFIX  # noqa: E402
 
 log = logging.getLogger("web")
 PLOT_HZ = 4.0
@@ -119,13 +119,13 @@ class WebApp:
     def __init__(self, args: argparse.Namespace, token: str | None = None):
         import viser
 
-        from web import viser_events
-        from web.bus import BusClient
-        from web.panels import ContactPanel, ControlPanel, TargetPanel
-        from web.plots import PlotsPanel
-        from web.robot_model import fetch_robot
-        from web.scene import SceneView
-        from web.status import StatusPanel
+        from seiko_teleop.web import viser_events
+        from seiko_teleop.web.bus import BusClient
+        from seiko_teleop.web.panels import ContactPanel, ControlPanel, TargetPanel
+        from seiko_teleop.web.plots import PlotsPanel
+        from seiko_teleop.web.robot_model import fetch_robot
+        from seiko_teleop.web.scene import SceneView
+        from seiko_teleop.web.status import StatusPanel
 
         self.args = args
         conf = make_config(config_file=args.zenoh_config, connect=args.connect or None, listen=args.listen or None)
@@ -140,7 +140,7 @@ class WebApp:
         self.server = viser.ViserServer(host=host, port=port, label="SEIKO Teleop", verbose=not args.quiet)
         self.gate = None
         if token:
-            from web.gate import GateServer
+            from seiko_teleop.web.gate import GateServer
             try:
                 self.gate = GateServer(token, args.host, args.port, ("127.0.0.1", self.server.get_port()))
             except BaseException:
@@ -229,7 +229,7 @@ class WebApp:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    from server.access import TokenError, loopback, read_token
+    from seiko_teleop.server.access import TokenError, loopback, read_token
     try:
         token = read_token(args.api_token_file)
     except TokenError as exc:

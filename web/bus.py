@@ -20,8 +20,8 @@ from dataclasses import dataclass
 
 import zenoh
 
-from server.bus import init_log
-from server.protocol import DEFAULT_PREFIX, Keys
+from seiko_teleop.server.bus import init_log
+from seiko_teleop.server.protocol import DEFAULT_PREFIX, Keys
 
 log = logging.getLogger(__name__)
 

@@ -37,7 +37,7 @@ from urllib.parse import parse_qs
 
 import h11
 
-from server.access import BodyTooLarge, ExactHeaderProtocol, authorised, envelope, read_body
+from seiko_teleop.server.access import BodyTooLarge, ExactHeaderProtocol, authorised, envelope, read_body
 
 COOKIE = "seiko_ui"
 SESSION_S = 12 * 3600            # s a login lasts

@@ -14,9 +14,9 @@ import time
 import numpy as np
 import viser
 
-from server.messages import RecorderStatus
-from web.robot_model import RobotView
-from web.targets import TargetGizmos
+from seiko_teleop.server.messages import RecorderStatus
+from seiko_teleop.web.robot_model import RobotView
+from seiko_teleop.web.targets import TargetGizmos
 
 MIRROR_GRACE = 2.0     # s after a user's choice before a widget mirrors the bus state again
 DEFAULT_SCENARIO = "(current robot, no scenario)"

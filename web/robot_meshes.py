@@ -31,7 +31,7 @@ import pinocchio as pin
 import trimesh
 import viser
 
-from web.frames import mat_to_wxyz
+from seiko_teleop.web.frames import mat_to_wxyz
 
 TOLERANCE = 1e-3          # rad or m: smaller posture changes are not sent to the browsers
 DEFAULT_RGBA = (0.9, 0.9, 0.9, 1.0)     # pinocchio's default visual colour

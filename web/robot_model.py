@@ -16,8 +16,8 @@ import numpy as np
 import pinocchio as pin
 from pydantic import ValidationError
 
-from server.messages import ControlInfo, EffectorInfo, RobotDescription
-from server.rotations import xyzw_to_matrix
+from seiko_teleop.server.messages import ControlInfo, EffectorInfo, RobotDescription
+from seiko_teleop.server.rotations import xyzw_to_matrix
 
 log = logging.getLogger("web")
 

@@ -17,11 +17,11 @@ import numpy as np
 import pinocchio as pin
 import viser
 
-from server.messages import WorldShape
-from web.frames import as_rotation, xyzw_to_wxyz
-from web.robot_meshes import MeshSource, RobotMeshes
-from web.robot_model import RobotView
-from web.targets import TargetGizmos
+from seiko_teleop.server.messages import WorldShape
+from seiko_teleop.web.frames import as_rotation, xyzw_to_wxyz
+from seiko_teleop.web.robot_meshes import MeshSource, RobotMeshes
+from seiko_teleop.web.robot_model import RobotView
+from seiko_teleop.web.targets import TargetGizmos
 
 FORCE_SCALE = 0.001           # m per N
 DESIRED_RGB = (40, 110, 235)  # desired force / CoP: blue

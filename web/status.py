@@ -14,7 +14,7 @@ import time
 
 import viser
 
-from web.bus import Reply
+from seiko_teleop.web.bus import Reply
 
 NODES = ("control", "robot", "api")
 GREEN, RED, GREY = "#1f9d3a", "#d62828", "#888888"

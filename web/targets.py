@@ -22,7 +22,7 @@ import time
 import numpy as np
 import viser
 
-from web.frames import mat_to_wxyz, wxyz_to_xyzw, xyzw_to_mat
+from seiko_teleop.web.frames import mat_to_wxyz, wxyz_to_xyzw, xyzw_to_mat
 
 MIN_PERIOD = 0.05          # s between two move commands of one drag (≤ 20 Hz)
 HOLD = 3.0                 # s after a drag before the gizmo follows the state's target again

@@ -27,10 +27,18 @@ from pathlib import Path
 
 import numpy as np
 
-from server.grid.generator import Run, effector_start, far_targets, planned_duration, runs
-from server.grid.results import FINISHED, ResultsFile, code_version, key_fields, key_string, latest, read_results
-from server.grid.spec import Grid
-from server.grid.task import grid_payload, run_task
+from seiko_teleop.server.grid.generator import Run, effector_start, far_targets, planned_duration, runs
+from seiko_teleop.server.grid.results import (
+    FINISHED,
+    ResultsFile,
+    code_version,
+    key_fields,
+    key_string,
+    latest,
+    read_results,
+)
+from seiko_teleop.server.grid.spec import Grid
+from seiko_teleop.server.grid.task import grid_payload, run_task
 
 ASSUMED_RTF = 0.7     # simulated s per wall s of one worker, for the estimate before any run of this file finished
 WORKER_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}

@@ -18,8 +18,8 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from server.grid.spec import Grid
-from server.scenario import RobotInfo, Scenario, ScenarioError, parse_scenario
+from seiko_teleop.server.grid.spec import Grid
+from seiko_teleop.server.scenario import RobotInfo, Scenario, ScenarioError, parse_scenario
 
 
 def far_targets(grid: Grid, trials: int | None = None) -> np.ndarray:
@@ -99,7 +99,7 @@ def planned_duration(grid: Grid, run: Run, start: np.ndarray, targets: np.ndarra
 def check_grid(grid: Grid, source: str | None = None) -> None:
     """Build and validate one scenario per cell and mode (trial 0) on the grid's robot; raises
     :class:`ScenarioError` with the first cell's errors, named by cell."""
-    from controller.robot import RobotConfigError
+    from seiko_teleop.controller.robot import RobotConfigError
 
     try:
         robot = grid.load_robot()

@@ -18,8 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from server.grid.results import cell_counts, key_string, read_results
-from server.grid.spec import Grid
+from seiko_teleop.server.grid.results import cell_counts, key_string, read_results
+from seiko_teleop.server.grid.spec import Grid
 
 
 def report_records(grid: Grid, records: list[dict]) -> list[dict]:

@@ -20,9 +20,9 @@ from typing import Annotated, Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, StrictBool, ValidationError, field_validator, model_validator
 
-import scenarios as _shipped
-from server.scenario import resolve_shipped
-from server.scenario_checks import ScenarioError
+import seiko_teleop.scenarios as _shipped
+from seiko_teleop.server.scenario import resolve_shipped
+from seiko_teleop.server.scenario_checks import ScenarioError
 
 GRIDS_DIR = Path(_shipped.__file__).resolve().parent / "grids"
 
@@ -146,14 +146,14 @@ class Grid(_Model):
 
     @property
     def robot(self) -> str:
-        from controller.robots import DEFAULT_ROBOT
+        from seiko_teleop.controller.robots import DEFAULT_ROBOT
         return str(self.scenario.get("robot", DEFAULT_ROBOT))
 
     def load_robot(self):
         """The grid's robot: ``scenario.robot``'s config with ``robot_config`` merged in (cached per process)."""
         import json
 
-        from server.grid.task import robot_for
+        from seiko_teleop.server.grid.task import robot_for
         return robot_for(self.robot, json.dumps(self.robot_config, sort_keys=True))
 
     def subset(self, rows: list[float] | None = None, columns: list[float] | None = None,
@@ -233,7 +233,7 @@ def parse_grid(data, source: str | None = None) -> Grid:
 
 def load_grid(name_or_path: str | Path) -> Grid:
     """Load and validate a grid file (shipped name or path), every cell's scenario included."""
-    from server.grid.generator import check_grid
+    from seiko_teleop.server.grid.generator import check_grid
 
     path = resolve_grid(name_or_path)
     try:

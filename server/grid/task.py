@@ -28,9 +28,9 @@ from functools import lru_cache
 
 import numpy as np
 
-from server.grid.generator import Run, build_scenario
-from server.grid.results import code_version
-from server.grid.spec import Grid
+from seiko_teleop.server.grid.generator import Run, build_scenario
+from seiko_teleop.server.grid.results import code_version
+from seiko_teleop.server.grid.spec import Grid
 
 SATURATED = 0.98          # |τ|/effort from which a joint counts as saturated
 SPEED_WINDOW_S = 0.1      # s, window of the hand speed
@@ -44,7 +44,7 @@ def robot_for(name: str, config_json: str = "{}"):
     import json
     import tomllib
 
-    from controller.robot import config_path, robot_from_config
+    from seiko_teleop.controller.robot import config_path, robot_from_config
 
     with open(config_path(name), "rb") as f:
         cfg = tomllib.load(f)
@@ -126,8 +126,8 @@ class RunProbe:
 
 def run_task(grid_data: dict, run: dict, expected_version: str, key: str) -> dict:
     """Run one grid run on this worker; returns its record (the key's fields plus the metrics)."""
-    from server.grid.spec import Grid
-    from server.runner import ScenarioRunner
+    from seiko_teleop.server.grid.spec import Grid
+    from seiko_teleop.server.runner import ScenarioRunner
 
     try:
         from distributed import get_worker

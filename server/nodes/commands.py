@@ -22,12 +22,22 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, field_validator
 
-from controller.errors import CommandError
-from controller.pipeline import ROBOT_MODES
-from server.protocol import protocol_ok
-from server.scenario import Contact, ControllerSwitch, Event, Move, Positive, Push, RobotInfo, Vec3, Velocity
-from server.scenario_checks import check_action
-from sim.spec import Disturbance
+from seiko_teleop.controller.errors import CommandError
+from seiko_teleop.controller.pipeline import ROBOT_MODES
+from seiko_teleop.server.protocol import protocol_ok
+from seiko_teleop.server.scenario import (
+    Contact,
+    ControllerSwitch,
+    Event,
+    Move,
+    Positive,
+    Push,
+    RobotInfo,
+    Vec3,
+    Velocity,
+)
+from seiko_teleop.server.scenario_checks import check_action
+from seiko_teleop.sim.spec import Disturbance
 
 VELOCITY_DURATION = 0.2        # s, default life of a streamed twist (the Retargeter's velocity timeout)
 VELOCITY_MAX_DURATION = 1.0    # s, longest life of one live twist: a stream that stops stops within 1 s

@@ -51,17 +51,17 @@ from collections import deque
 import numpy as np
 import zenoh
 
-from controller.estimation import Measurements
-from controller.robot import place_on_floor
-from server.bus import Bus, Latest, serve_queries
-from server.descriptions import control_info
-from server.nodes.commands import LIVE_MODES, QueuedDisturbances
-from server.nodes.control_commands import CommandService
-from server.nodes.control_publisher import StatePublisher
-from server.nodes.control_session import SessionStreamer
-from server.nodes.fair_lock import FairLock
-from server.nodes.state import Timing
-from server.protocol import (
+from seiko_teleop.controller.estimation import Measurements
+from seiko_teleop.controller.robot import place_on_floor
+from seiko_teleop.server.bus import Bus, Latest, serve_queries
+from seiko_teleop.server.descriptions import control_info
+from seiko_teleop.server.nodes.commands import LIVE_MODES, QueuedDisturbances
+from seiko_teleop.server.nodes.control_commands import CommandService
+from seiko_teleop.server.nodes.control_publisher import StatePublisher
+from seiko_teleop.server.nodes.control_session import SessionStreamer
+from seiko_teleop.server.nodes.fair_lock import FairLock
+from seiko_teleop.server.nodes.state import Timing
+from seiko_teleop.server.protocol import (
     COMMAND_MAGIC,
     FLAG_FELL,
     LINK_TIMEOUT_S,
@@ -71,9 +71,9 @@ from server.protocol import (
     SensorLayout,
     read_frame,
 )
-from server.runner import initial_posture
-from server.scenario import Scenario
-from server.session import ControlSession
+from seiko_teleop.server.runner import initial_posture
+from seiko_teleop.server.scenario import Scenario
+from seiko_teleop.server.session import ControlSession
 
 ERROR_EVENT_EVERY_S = 1.0     # s, at most one ERROR event per second for a run of failing ticks or initialisations
 EPOCH_QUIET_S = 0.25          # s without a frame of the current epoch before another epoch may take over

@@ -18,12 +18,12 @@ from __future__ import annotations
 
 import time
 
-from server.bus import query_json
-from server.nodes.commands import LIVE_MODES, CommandRejected, check_rules, describe, parse_command
-from server.nodes.rate_limit import ClientRates, client_of
-from server.nodes.state import STATS_WINDOW
-from server.protocol import PROTOCOL, error_reply, ok_reply
-from server.scenario import ScenarioError, list_scenarios, load_scenario
+from seiko_teleop.server.bus import query_json
+from seiko_teleop.server.nodes.commands import LIVE_MODES, CommandRejected, check_rules, describe, parse_command
+from seiko_teleop.server.nodes.rate_limit import ClientRates, client_of
+from seiko_teleop.server.nodes.state import STATS_WINDOW
+from seiko_teleop.server.protocol import PROTOCOL, error_reply, ok_reply
+from seiko_teleop.server.scenario import ScenarioError, list_scenarios, load_scenario
 
 RESET_WINDOW_S = 15.0   # s a forwarded reset may take before its new epoch is no longer expected (control.py)
 

@@ -21,11 +21,11 @@ import time
 
 import zenoh
 
-from controller.errors import SensorError
-from controller.estimation import check_measurements
-from server.bus import Bus, Latest
-from server.nodes.state import STATS_WINDOW, message, snapshot
-from server.protocol import PROTOCOL, STATE_RATE_HZ, ControlEvent
+from seiko_teleop.controller.errors import SensorError
+from seiko_teleop.controller.estimation import check_measurements
+from seiko_teleop.server.bus import Bus, Latest
+from seiko_teleop.server.nodes.state import STATS_WINDOW, message, snapshot
+from seiko_teleop.server.protocol import PROTOCOL, STATE_RATE_HZ, ControlEvent
 
 
 class StatePublisher:

@@ -17,9 +17,9 @@ import random
 import threading
 from collections import deque
 
-from server.bus import query_object
-from server.protocol import error_reply
-from server.session_stream import PAGE, command_message, log_reply, start_message
+from seiko_teleop.server.bus import query_object
+from seiko_teleop.server.protocol import error_reply
+from seiko_teleop.server.session_stream import PAGE, command_message, log_reply, start_message
 
 OUTBOX = 10_000        # stamped messages waiting for the publisher (drained every ≤ 10 ms; overflow = a gap)
 

@@ -22,7 +22,6 @@ import os
 import signal
 import socket
 import subprocess
-import sys
 import tempfile
 import time
 import urllib.request
@@ -31,7 +30,8 @@ from pathlib import Path
 
 import zenoh
 
-from server.bus import Bus
+from seiko_teleop.server import SEIKO_CLI
+from seiko_teleop.server.bus import Bus
 
 STRETCH = 3.0          # a deadline grows by the measured stall up to this many times its timeout
 POLL_SLACK = 0.02      # s a poll may oversleep before the excess counts as a stall
@@ -134,13 +134,13 @@ class LocalStack:
     def start(self, node: str, *extra: str, bus: bool = True, name: str | None = None) -> subprocess.Popen:
         """Start ``seiko <node> [bus options] extra…`` as process ``name`` (default: the node)."""
         name = name or node
-        argv = [sys.executable, "-m", "server.cli", node]
+        argv = [*SEIKO_CLI, node]
         argv += ["--connect", self.endpoint, "--prefix", self.prefix] if bus else ["--prefix", self.prefix]
         if self.realtime is not None and node in REALTIME_NODES:
             argv += ["--realtime", self.realtime]          # before ``extra``: a later --realtime wins
         log = open(self.log_dir / f"{name}.log", "ab")     # noqa: SIM115 - closed in close()
         self._logs.append(log)
-        from server.live import child_setup
+        from seiko_teleop.server.live import child_setup
         nice = max(0, os.getpriority(os.PRIO_PROCESS, 0))
 
         def setup():      # child_setup resets the niceness to 0: keep this process's (``nice -n 10 pytest``)

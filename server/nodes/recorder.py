@@ -39,15 +39,15 @@ import numpy as np
 import zenoh
 from pydantic import ValidationError
 
-from server import rrd_files
-from server.bus import Bus, query_json, serve_queries
-from server.live import say
-from server.messages import ControlState, vector
-from server.nodes.commands import RECORDING_NAME
-from server.nodes.fair_lock import FairLock
-from server.nodes.recorder_session import SessionRecords
-from server.protocol import PROTOCOL, STATE_RATE_HZ, RecorderStatus, check_protocol, error_reply, ok_reply
-from server.recording import Recorder, Serve, contact_force_path
+from seiko_teleop.server import rrd_files
+from seiko_teleop.server.bus import Bus, query_json, serve_queries
+from seiko_teleop.server.live import say
+from seiko_teleop.server.messages import ControlState, vector
+from seiko_teleop.server.nodes.commands import RECORDING_NAME
+from seiko_teleop.server.nodes.fair_lock import FairLock
+from seiko_teleop.server.nodes.recorder_session import SessionRecords
+from seiko_teleop.server.protocol import PROTOCOL, STATE_RATE_HZ, RecorderStatus, check_protocol, error_reply, ok_reply
+from seiko_teleop.server.recording import Recorder, Serve, contact_force_path
 
 DEFAULT_DIR = Path("out/recordings")
 LIVE_FLUSH_S = 0.2        # s between flushes of the served live stream (the viewer's latency)
@@ -223,7 +223,7 @@ class RecorderNode(SessionRecords):
     def _world(self) -> list:
         from pydantic import TypeAdapter
 
-        from sim.spec import WorldObject
+        from seiko_teleop.sim.spec import WorldObject
         reply = self.bus.request(self.keys.robot_world, timeout=1.0)
         objs = (reply or {}).get("world", [])
         adapter = TypeAdapter(WorldObject)

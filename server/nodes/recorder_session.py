@@ -20,10 +20,10 @@ import time
 
 import zenoh
 
-from server.live import say
-from server.messages import SessionMessage
-from server.scenario import RobotInfo, ScenarioError
-from server.session_stream import PAGE, SessionLog
+from seiko_teleop.server.live import say
+from seiko_teleop.server.messages import SessionMessage
+from seiko_teleop.server.scenario import RobotInfo, ScenarioError
+from seiko_teleop.server.session_stream import PAGE, SessionLog
 
 KEEP_SESSIONS = 3          # recent control sessions kept besides the one a recording holds
 CATCH_UP_TRIES, CATCH_UP_TIMEOUT_S = 10, 5.0   # a recording's asks for its session's missing messages

@@ -24,12 +24,12 @@ from collections import deque
 
 import numpy as np
 
-from server.bus import Bus, Latest, query_json, query_object, serve_queries
-from server.command_bounds import CommandBounds, check_bounds
-from server.descriptions import mesh_files, mesh_reply, model_description, robot_description, world_message
-from server.nodes.commands import first_error
-from server.nodes.state import RollingWindow
-from server.protocol import (
+from seiko_teleop.server.bus import Bus, Latest, query_json, query_object, serve_queries
+from seiko_teleop.server.command_bounds import CommandBounds, check_bounds
+from seiko_teleop.server.descriptions import mesh_files, mesh_reply, model_description, robot_description, world_message
+from seiko_teleop.server.nodes.commands import first_error
+from seiko_teleop.server.nodes.state import RollingWindow
+from seiko_teleop.server.protocol import (
     COMMAND_MAGIC,
     FLAG_FELL,
     FLAG_HOLDING,
@@ -71,11 +71,11 @@ def make_simulation(robot, scenario=None):
     """A :class:`sim.Simulation` with the scenario's world and model error, at the scenario's initial
     posture (``server.runner.initial_posture``: ``initial.joints`` applied, soles on the floor, as
     the lockstep runner starts), or at ``q_default`` without a scenario."""
-    from sim import Simulation
+    from seiko_teleop.sim import Simulation
 
     if scenario is None:
         return Simulation(robot)
-    from server.runner import initial_posture
+    from seiko_teleop.server.runner import initial_posture
 
     sim = Simulation(robot, world=list(scenario.world), model_error=scenario.model_error)
     sim.reset(initial_posture(robot, scenario))
@@ -159,7 +159,7 @@ class RobotNode:
         if kind == "disturbance":
             from pydantic import ValidationError
 
-            from sim.spec import Disturbance
+            from seiko_teleop.sim.spec import Disturbance
             try:
                 d = Disturbance.model_validate(body)
                 self.sim.resolve_body(d.body)
@@ -173,7 +173,7 @@ class RobotNode:
                 return error_reply("disturbance.body", str(exc), command=kind)
             return self._run_op(lambda: self.sim.apply_disturbance(d), kind, {"body": d.body})
         if kind == "reset":
-            from server.scenario import ScenarioError, list_scenarios, load_scenario
+            from seiko_teleop.server.scenario import ScenarioError, list_scenarios, load_scenario
             extra = sorted(set(body) - {"scenario"})
             if extra:
                 return error_reply(f"reset.{extra[0]}", "unknown key", command=kind)

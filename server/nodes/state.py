@@ -14,10 +14,10 @@ from collections import deque
 
 import numpy as np
 
-from controller.contacts import center_of_pressure
-from server.messages import DesiredState
-from server.protocol import PROTOCOL
-from server.rotations import matrices_to_xyzw
+from seiko_teleop.controller.contacts import center_of_pressure
+from seiko_teleop.server.messages import DesiredState
+from seiko_teleop.server.protocol import PROTOCOL
+from seiko_teleop.server.rotations import matrices_to_xyzw
 
 STATS_WINDOW = 30000        # ticks kept for the timing statistics (60 s at 500 Hz)
 SATURATION_M = 0.01         # target–desired distance above which an effector is reported saturated
