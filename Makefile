@@ -32,10 +32,14 @@ $(BIN)/seiko: pyproject.toml
 # the project's own modules to bytecode (for the same reason as above) and the numba kernels of the
 # tick (controller/kernels.py) compiled once here, into their cache (controller/__pycache__), by a
 # short lockstep run of both controllers: the first process to tick would otherwise compile them
-# itself (≈ 15 s here), every test worker and node at once
-$(VENV)/.compiled: $(BIN)/seiko controller/kernels.py
+# itself (≈ 15 s here), every test worker and node at once. The old cache is removed first: numba
+# keys it on kernels.py's time stamp only, and its entries name the module they were compiled in
+# (they failed to load once the package was renamed, kernels.py unchanged), so it is rebuilt
+# whenever the install changes (pyproject.toml) or the kernels do
+$(VENV)/.compiled: $(BIN)/seiko controller/kernels.py pyproject.toml
+	rm -f controller/__pycache__/*.nbi controller/__pycache__/*.nbc
 	$(BIN)/python -m compileall -q controller server sim web scenarios bench tests examples
-	OPENBLAS_NUM_THREADS=1 $(BIN)/python -c "from seiko_teleop.server.runner import ScenarioRunner; \
+	cd / && OPENBLAS_NUM_THREADS=1 $(CURDIR)/$(BIN)/python -c "from seiko_teleop.server.runner import ScenarioRunner; \
 		[ScenarioRunner(s, controller=c, meshes=False).run(duration=0.1) for s, c in \
 		 (('wall_push', 'seiko'), ('hand_push', 'kinematic'), ('g1/wall_push', 'seiko'))]"
 	touch $@
