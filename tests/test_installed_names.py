@@ -18,7 +18,6 @@ import zipfile
 from pathlib import Path
 
 import pytest
-
 from conftest import SUBPROCESS_HANG_S
 
 ROOT = Path(__file__).resolve().parents[1]
