@@ -1,5 +1,6 @@
 """SEIKO control mathematics: robot description, contacts, retargeting, controller. Pure: numpy,
-pinocchio and proxsuite only; no I/O in the loop, no clocks, no globals.
+pinocchio, proxsuite and numba only; no I/O in the loop, no clocks, no globals. Installed as
+``seiko_teleop.controller``.
 
 To run SEIKO in your own loop (``examples/own_loop.py``)::
 
