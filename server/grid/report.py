@@ -102,6 +102,7 @@ def markdown(grid: Grid, records: list[dict]) -> str:
         causes = _causes(records, mode.name)
         if causes:
             lines += ["", "Falls: " + "; ".join(f"{c} ({n})" for c, n in causes) + "."]
+        lines += ["", _efforts(grid, records, mode.name)]
         lines.append("")
     speed = _speed_reached(grid, records)
     if speed:
@@ -111,6 +112,42 @@ def markdown(grid: Grid, records: list[dict]) -> str:
                   "|---" * (len(rows.values) + 1) + "|",
                   "| reached | " + " | ".join(speed) + " |", ""]
     return "\n".join(summary + [""] + lines)
+
+
+def _cell(grid: Grid, r: dict) -> str:
+    return (f"{float(r[grid.rows.name]):g} {grid.rows.unit}, {float(r[grid.columns.name]):g} {grid.columns.unit}, "
+            f"trial {r['trial']}")
+
+
+def _efforts(grid: Grid, records: list[dict], mode: str) -> str:
+    """Where the joints met their efforts in ``mode``: the runs with a joint held at its effort
+    (``saturated_s``), the longest such hold, the highest torque ratio of any joint over the finished
+    runs, and each fall with its cell, time and the joint held longest before it (up to 10)."""
+    fin = [r for r in records if r["mode"] == mode and r["status"] != "error"]
+    if not fin:
+        return "Efforts: no finished run."
+    held = [(s, j, r) for r in fin for j, s in (r.get("saturated_s") or {}).items()]
+    text = f"Efforts: {len({id(r) for _, _, r in held})} of {len(fin)} runs held a joint at its effort"
+    if held:
+        s, j, r = max(held, key=lambda x: x[0])
+        text += f", longest `{j.removesuffix('_joint')}` for {s:.1f} s ({_cell(grid, r)})"
+    peaks = [(g["ratio"], g["joint"]) for r in fin for g in (r.get("peak_torque_ratio") or {}).values()]
+    if peaks:
+        ratio, joint = max(peaks)
+        text += f"; highest torque ratio {ratio:.2f} (`{joint.removesuffix('_joint')}`)"
+    falls = sorted((r for r in fin if r["status"] == "fell"), key=lambda r: (r["fall_time_s"] or 0.0))
+    if falls and len(falls) <= 10:
+        parts = []
+        for r in falls:
+            sat = r.get("saturated_s") or {}
+            j = max(sat, key=sat.get) if sat else None
+            parts.append(f"{_cell(grid, r)} at {r['fall_time_s']:.1f} s"
+                         + (f" after `{j.removesuffix('_joint')}` {sat[j]:.1f} s at its effort" if j else ""))
+        text += ". Falls: " + "; ".join(parts)
+    elif falls:
+        times = [r["fall_time_s"] for r in falls if r.get("fall_time_s") is not None]
+        text += f". {len(falls)} falls, at {min(times):.1f}–{max(times):.1f} s" if times else f". {len(falls)} falls"
+    return text + "."
 
 
 def _timing(records: list[dict], mode: str) -> str:
