@@ -25,7 +25,6 @@ writes the table between ``<!-- bench:gain_p:begin -->`` and ``<!-- bench:gain_p
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -33,10 +32,9 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from machine import stall_probe  # noqa: E402
+from doc_tables import run_cases  # noqa: E402
 from paper_figures import on_plant  # noqa: E402
 
-from seiko_teleop.controller import load_robot  # noqa: E402
 from seiko_teleop.server.runner import ScenarioRunner  # noqa: E402
 from seiko_teleop.server.scenario import load_scenario  # noqa: E402
 
@@ -122,14 +120,6 @@ def table(rows: list[dict], probe: dict) -> str:
     return "\n".join(lines)
 
 
-def update_docs(path: Path, text: str) -> None:
-    old = path.read_text(encoding="utf-8")
-    if BEGIN not in old or END not in old:
-        raise SystemExit(f"--docs: {path} has no {BEGIN} … {END} markers")
-    path.write_text(old[: old.index(BEGIN)] + f"{BEGIN}\n{text.strip()}\n{END}" + old[old.index(END) + len(END):],
-                    encoding="utf-8")
-
-
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--gains", type=float, nargs="+", default=[0.2, 0.6])
@@ -137,19 +127,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--scenarios", nargs="+", default=list(SCENARIOS), choices=SCENARIOS)
     p.add_argument("--docs", type=Path, help="a docs page with the bench:gain_p markers")
     args = p.parse_args(argv)
-    probe = stall_probe()
-    robot = load_robot()
-    rows = []
-    for plant in args.plants:
-        for gp in args.gains:
-            for name in args.scenarios:
-                rows.append(run(name, gp, plant, robot))
-                print(json.dumps(rows[-1]), flush=True)
-    text = table(rows, probe)
-    print(text)
-    if args.docs is not None:
-        update_docs(args.docs, text)
-    return 0
+    cases = [(name, gp, plant) for plant in args.plants for gp in args.gains for name in args.scenarios]
+    return run_cases(cases, run, table, args.docs, BEGIN, END)
 
 
 if __name__ == "__main__":
