@@ -73,12 +73,17 @@ bench: setup
 	$(BIN)/python bench/bench_closed_loop.py
 	$(BIN)/python bench/bench_damping.py
 
-# the paper's figures on both plants (hours on 2 cores): docs/figures/<scenario>_<plant>.png
+# the paper's figures on both plants (hours on 2 cores): docs/figures/<scenario>_<plant>.png, and the
+# generated tables of docs/paper_results.md (Kp, Fig. S2 as the paper ran it, the step heights, Fig. 6 at 9 kg)
 figures: setup
 	OPENBLAS_NUM_THREADS=1 $(BIN)/python bench/paper_figures.py --plant ideal
 	OPENBLAS_NUM_THREADS=1 $(BIN)/python bench/paper_figures.py --plant realistic
 	OPENBLAS_NUM_THREADS=1 $(BIN)/python bench/bench_damping.py --plant ideal --kd 0 0.01 0.05 --plot docs/figures/torso_pushes_ideal.png
 	OPENBLAS_NUM_THREADS=1 $(BIN)/python bench/bench_damping.py --plant realistic --kd 0 0.01 0.05 --pushes 10 --plot docs/figures/torso_pushes_realistic.png
+	OPENBLAS_NUM_THREADS=1 $(BIN)/python bench/bench_gain_p.py --docs docs/paper_results.md
+	OPENBLAS_NUM_THREADS=1 $(BIN)/python bench/bench_s2.py --docs docs/paper_results.md
+	OPENBLAS_NUM_THREADS=1 $(BIN)/python bench/bench_step_height.py --heights 0.15 0.20 0.25 --docs docs/paper_results.md
+	OPENBLAS_NUM_THREADS=1 $(BIN)/python bench/bench_far_reach.py --docs docs/paper_results.md
 
 lint: setup
 	$(BIN)/ruff check controller sim server web tests bench
