@@ -7,7 +7,8 @@ in both modes; the ideal plant unless said):
 
 - ``paper target``: from 6 s the hand's desired force is the paper's (13, −3, 40) N in the contact
   frame (``override_force``; x, y along the board, z its normal);
-- ``80 N first``: the hand first pushed with 80 N instead of 40 N, the paper's target from 10 s
+- ``80 N first``: the hand's push set to 80 N instead of 40 N, the paper's target from 10 s (the
+  push ramps at its rate limit and is near 70 N by then: the table's peak)
   (another initial contact force, the paper's "several initial contact forces"; a hand put 1 cm
   into the board instead made no difference: the contact's force comes from the push, not from the
   hand's pose);
@@ -48,7 +49,7 @@ HAND = "right_hand"
 def variant(name: str, robot):
     data = load_scenario("hand_support_disturbance").model_dump(mode="json", exclude_unset=True)
     data["events"].append({"at": 10.0 if name == "80 N first" else 6.0, "override_force": {HAND: TARGET}})
-    if name == "80 N first":          # the push ramps to 80 N (10 N/s) and holds it until the target at 10 s
+    if name == "80 N first":          # the push ramps toward 80 N until the paper's target replaces it at 10 s
         push = next(e for e in data["events"] if "push" in e)
         push["push"]["normal_force"] = 80.0
     if name == "+6 kg":
