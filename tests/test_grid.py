@@ -255,7 +255,7 @@ def test_the_docs_fig7_section_is_what_the_kept_results_file_gives():
     docs = Path(__file__).parents[1] / "docs"
     grid = load_grid("fig7")
     records = report_records(grid, read_results(docs / "figures" / "fig7.results.jsonl"))
-    assert len(records) >= 383 and {r["code_version"] for r in records} == {"bcac3f2e6b18"}
+    assert len(records) >= 609 and {r["code_version"] for r in records} == {"bcac3f2e6b18"}
     text = markdown(grid, records).strip()
     for page in ("paper_results.md", "benchmarks.md"):
         assert text in (docs / page).read_text(encoding="utf-8"), page
