@@ -31,22 +31,17 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path[:0] = [str(Path(__file__).resolve().parent), str(Path(__file__).resolve().parents[1])]
 from doc_tables import run_cases  # noqa: E402
 from paper_figures import on_plant  # noqa: E402
 
 from seiko_teleop.server.runner import ScenarioRunner  # noqa: E402
 from seiko_teleop.server.scenario import load_scenario  # noqa: E402
+from tests.paper_runs import series  # noqa: E402  (one wrench component over a run, as the paper tests read it)
 
 SCENARIOS = ("inconsistent_reference", "hand_support_disturbance", "wall_push")
 BEGIN, END = "<!-- bench:gain_p:begin -->", "<!-- bench:gain_p:end -->"
 SPLIT_BAND = 20.0        # N, S1's settled band on the split error (≈ 5 % of the 416 N per sole)
-
-
-def force(runner: ScenarioRunner, effector: str, component: int, source: str) -> np.ndarray:
-    sl = runner.pipeline.control.slices[effector]
-    log = runner.measured_log if source == "measured" else runner.desired_log
-    return log[: runner.tick, sl][:, component]
 
 
 def settle_time(t: np.ndarray, err: np.ndarray, band: float, t0: float) -> float | None:
@@ -65,8 +60,8 @@ def measure(name: str, runner: ScenarioRunner) -> dict:
     if name == "inconsistent_reference":
         # the split: left − right normal force, measured against desired (a mass error moves both
         # soles' forces together, which the split does not see: the test's "equal split")
-        split = force(runner, "left_foot", 2, "measured") - force(runner, "right_foot", 2, "measured")
-        e = split - (force(runner, "left_foot", 2, "desired") - force(runner, "right_foot", 2, "desired"))
+        split = series(runner, "left_foot", 2, "measured") - series(runner, "right_foot", 2, "measured")
+        e = split - (series(runner, "left_foot", 2, "desired") - series(runner, "right_foot", 2, "desired"))
         k6 = int(round(6.0 / runner.robot.dt))
         sign = np.sign(e[k6])
         last = t >= t[-1] - 2.0
@@ -74,13 +69,13 @@ def measure(name: str, runner: ScenarioRunner) -> dict:
                    overshoot_n=float(max(0.0, np.max(-sign * e[k6:]))),
                    final_error_n=float(np.mean(np.abs(e[last]))))
     elif name == "hand_support_disturbance":
-        e = force(runner, "right_hand", 2, "measured") - force(runner, "right_hand", 2, "desired")
+        e = series(runner, "right_hand", 2, "measured") - series(runner, "right_hand", 2, "desired")
         after = t >= 16.0
         out.update(peak_error_n=float(np.max(np.abs(e[after]))),
                    error_26_34_n=float(np.mean(np.abs(e[(t >= 26.0) & (t < 34.0)]))),
                    settle_s=settle_time(t, e, 2.0, 16.0))
     elif name == "wall_push":
-        e = force(runner, "left_hand", 2, "measured") - force(runner, "left_hand", 2, "desired")
+        e = series(runner, "left_hand", 2, "measured") - series(runner, "left_hand", 2, "desired")
         out.update(error_75_n=float(np.mean(np.abs(e[(t >= 24.0) & (t < 28.0)]))),
                    peak_error_n=float(np.max(np.abs(e[(t >= 9.0) & (t < 37.0)]))))
     return out
